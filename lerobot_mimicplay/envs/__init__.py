@@ -1,0 +1,1 @@
+"""The simulated Franka kitchen (MuJoCo, gymnasium) and its LeRobot `EnvConfig`."""

@@ -1,0 +1,28 @@
+"""Registration of MimicPlay's policies and env with LeRobot.
+
+The configuration modules carry `@PreTrainedConfig.register_subclass` / `@EnvConfig.register_subclass`
+decorators; importing them is what registers the names. They are small dataclass modules, so this
+stays cheap: the modeling, env and dataset code is only imported when LeRobot instantiates it.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+POLICY_TYPES = ("mimicplay_planner", "mimicplay")
+ENV_TYPES = ("mimicplay_kitchen",)
+
+_CONFIG_MODULES = (
+    "lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner",
+    "lerobot_mimicplay.policies.mimicplay.configuration_mimicplay",
+    "lerobot_mimicplay.envs.configs",
+)
+
+
+def register() -> None:
+    """Make `--policy.type=mimicplay[_planner]` and `--env.type=mimicplay_kitchen` known to LeRobot."""
+    from lerobot_mimicplay.hub import default_to_offline
+
+    default_to_offline()
+    for module in _CONFIG_MODULES:
+        importlib.import_module(module)
