@@ -1,0 +1,117 @@
+"""The kitchen study's results file: `benchmarks/results/kitchen.json` and its Markdown table.
+
+Episode outcomes are stored raw (per method, task and seed) so every summary can be recomputed;
+the summaries (means over seeds, std, Wilson 95% interval) are derived from them on every write.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from lerobot_mimicplay.evaluation.stats import summarize_seeds
+
+SUBGOAL = "subgoal_success"
+LONG_HORIZON = "long_horizon_success"
+
+
+def episode_outcome(subgoals_completed: int, n_subgoals: int) -> dict[str, bool]:
+    """The paper's two metrics for one episode: first subgoal done, all subgoals done in order."""
+    return {SUBGOAL: subgoals_completed >= 1, LONG_HORIZON: subgoals_completed >= n_subgoals}
+
+
+def summarize_cell(per_seed: dict[str, list[dict[str, bool]]]) -> dict[str, Any]:
+    """Summaries of one (method, task) cell from {seed: [episode outcome, ...]}."""
+    cell: dict[str, Any] = {}
+    for metric in (SUBGOAL, LONG_HORIZON):
+        summary = summarize_seeds([[episode[metric] for episode in episodes] for episodes in per_seed.values()])
+        cell[metric] = summary.mean
+        cell[f"{metric}_std"] = summary.std
+        cell[f"{metric}_ci95"] = [summary.ci95_low, summary.ci95_high]
+        cell["n_episodes"] = summary.n_episodes
+        cell["n_seeds"] = summary.n_seeds
+    return cell
+
+
+def machine_description() -> str:
+    import os
+
+    return f"{platform.machine()} {platform.processor() or 'cpu'}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def git_commit(repo: Path) -> str:
+    result = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain"], capture_output=True, text=True).stdout
+    commit = result.stdout.strip() or "unknown"
+    return commit + ("-dirty" if dirty.strip() else "")
+
+
+class StudyResults:
+    """Raw outcomes + metadata, written atomically after every finished cell."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.data: dict[str, Any] = {"raw": {}, "meta": {}}
+        if self.path.exists():
+            self.data = json.loads(self.path.read_text())
+            self.data.setdefault("raw", {})
+
+    def has(self, method: str, seed: int) -> bool:
+        return str(seed) in self.data["raw"].get(method, {}).get("_seeds", [])
+
+    def add(self, method: str, seed: int, outcomes_by_task: dict[str, list[dict[str, bool]]]) -> None:
+        method_raw = self.data["raw"].setdefault(method, {"_seeds": []})
+        for task, outcomes in outcomes_by_task.items():
+            method_raw.setdefault(task, {})[str(seed)] = outcomes
+        if str(seed) not in method_raw["_seeds"]:
+            method_raw["_seeds"].append(str(seed))
+
+    def summaries(self) -> dict[str, dict[str, dict[str, Any]]]:
+        return {
+            method: {task: summarize_cell(per_seed) for task, per_seed in raw.items() if task != "_seeds"}
+            for method, raw in self.data["raw"].items()
+        }
+
+    def write(self, meta: dict[str, Any]) -> None:
+        self.data["meta"] = meta
+        self.data["methods"] = self.summaries()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(self.data, indent=2))
+        tmp.replace(self.path)
+        self.path.with_suffix(".md").write_text(markdown_table(self.data["methods"], meta))
+
+
+def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any]) -> str:
+    """Paper layout: one row per method, Subgoal / Long horizon columns per task, mean ± std."""
+    tasks = sorted({task for cells in methods.values() for task in cells})
+    header = "| method | " + " | ".join(f"{t} Subgoal | {t} Long horizon" for t in tasks) + " |"
+    rule = "|---|" + "---|---|" * len(tasks)
+    rows = []
+    for method, cells in methods.items():
+        parts = []
+        for task in tasks:
+            cell = cells.get(task)
+            if cell is None:
+                parts += ["-", "-"]
+                continue
+            parts += [
+                f"{cell[metric]:.2f} ± {cell[f'{metric}_std']:.2f} (n={cell['n_episodes']}, seeds={cell['n_seeds']})"
+                for metric in (SUBGOAL, LONG_HORIZON)
+            ]
+        rows.append(f"| {method} | " + " | ".join(parts) + " |")
+    lines = [
+        "# Kitchen study results",
+        "",
+        f"Recipe: {meta.get('recipe')} · commit: {meta.get('git_commit')} · machine: {meta.get('machine')}",
+        "",
+        "Mean ± std over training seeds; n = evaluation episodes pooled over seeds. 95% Wilson intervals in kitchen.json.",
+        "",
+        header,
+        rule,
+        *rows,
+    ]
+    return "\n".join(lines) + "\n"
