@@ -1,32 +1,91 @@
-"""Configuration of MimicPlay's stage 2: the plan-guided GPT controller.
+"""Configuration of MimicPlay's stage 2: the plan-guided GPT controller, and its baselines.
 
-Defaults are the paper's: tokens [wrist-image feature, proprioception feature, latent plan] over
-T = 10 steps, a GPT with 4 layers, 4 heads, embedding 656, dropout 0.1, a two-layer MLP head and a
-5-mode GMM over the 7-d action (min std 0.01), lr 1e-4 decayed by 0.1 at the schedule points.
+Defaults are the paper's (appendix "Robot Policy" table): per step a token [wrist-camera feature
+(ResNet-18, 64-d), proprioception feature, latent plan from the frozen planner] projected to 656-d,
+a GPT with 4 layers / 4 heads / dropout 0.1 over T = 10 steps, a two-layer MLP head ("GPT MLP
+Dims" [656, 128]) and a 5-mode GMM over the 7-d action (min std 0.01, softplus), lr 1e-4 decayed by
+0.1 at 30% and 60% of training (the paper's epochs 300 and 600 of 1000).
+
+Baselines and ablations are configurations of this same code (configs/policy/):
+- GC-BC (BC-trans): `use_planner=false`: the goal images go end to end through trainable
+  left/right encoders into the same transformer, no planner.
+- w/o GMM, w/o KL, 0% / 50% human: which planner checkpoint `planner_path` names (stage-1 configs).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
+from lerobot.optim.schedulers import LRSchedulerConfig
+from torch.optim import Optimizer
+from torch.optim.lr_scheduler import LambdaLR
 
-from lerobot_mimicplay.constants import OBS_IMAGE_WRIST, OBS_ROBOT_STATE
+from lerobot_mimicplay.constants import (
+    OBS_EFFECTOR_POSITION,
+    OBS_IMAGE_LEFT,
+    OBS_IMAGE_RIGHT,
+    OBS_IMAGE_WRIST,
+    OBS_ROBOT_STATE,
+)
+
+PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
+PROMPT_MODES = ("progress", "fixed_rate")
+ACTION_SELECTION = ("mode", "sample")
+
+
+@LRSchedulerConfig.register_subclass("mimicplay_step_decay")
+@dataclass
+class StepDecaySchedulerConfig(LRSchedulerConfig):
+    """LR multiplied by `decay_factor` at each milestone, given as fractions of the training steps
+    so a recipe keeps the paper's schedule shape whatever `--steps` is."""
+
+    num_warmup_steps: int | None = None
+    decay_factor: float = 0.1
+    milestones: list[float] = field(default_factory=lambda: [0.3, 0.6])
+
+    def build(self, optimizer: Optimizer, num_training_steps: int) -> LambdaLR:
+        if any(not 0.0 < fraction <= 1.0 for fraction in self.milestones):
+            raise ValueError(f"Scheduler milestones are fractions of training in (0, 1], got {self.milestones}.")
+        # ceil: a milestone never falls on step 0, so even a 3-step smoke run starts at the full LR.
+        bounds = [math.ceil(fraction * num_training_steps) for fraction in self.milestones]
+
+        def factor(step: int) -> float:
+            return self.decay_factor ** sum(step >= bound for bound in bounds)
+
+        return LambdaLR(optimizer, factor, -1)
 
 
 @PreTrainedConfig.register_subclass("mimicplay")
 @dataclass
 class MimicPlayConfig(PreTrainedConfig):
-    # Stage-1 checkpoint folder (frozen). None only for the GC-BC baseline (`use_planner=False`).
+    # Stage-1 checkpoint folder (frozen). Read when training starts; afterwards the planner's config
+    # lives in `planner_config` and its weights in this policy's model.safetensors, so a stage-2
+    # checkpoint loads from its own folder. Not needed for GC-BC (`use_planner=false`).
     planner_path: str | None = None
     use_planner: bool = True
+    planner_config: dict[str, Any] | None = None
 
     wrist_image_key: str = OBS_IMAGE_WRIST
     state_key: str = OBS_ROBOT_STATE
+    effector_key: str = OBS_EFFECTOR_POSITION
+    # GC-BC only: the views whose current and goal frames are encoded end to end.
+    goal_image_keys: list[str] = field(default_factory=lambda: [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT])
 
-    goal_horizon_min: int = 200
-    goal_horizon_max: int = 600
+    # Training goal: the frame H ~ U[min, max] steps after the window's current step, same demo.
+    goal_horizon_min: int = 50
+    goal_horizon_max: int = 150
+
+    # Encoders (wrist; and the GC-BC goal views).
+    vision_backbone: str = "resnet18"
+    pretrained_backbone_weights: str | None = None
+    image_feature_dim: int = 64
+    vision_resnet_stages: int = 4
+    spatial_softmax_keypoints: int = 32
+    proprio_feature_dim: int = 64
 
     # GPT over the last `context_length` steps.
     context_length: int = 10
@@ -34,14 +93,34 @@ class MimicPlayConfig(PreTrainedConfig):
     n_head: int = 4
     n_embd: int = 656
     dropout: float = 0.1
-    head_hidden_dims: list[int] = field(default_factory=lambda: [400, 400])
+    head_hidden_dims: list[int] = field(default_factory=lambda: [656, 128])
     gmm_modes: int = 5
     gmm_min_std: float = 0.01
+    gmm_std_activation: str = "softplus"
+    action_selection: str = "mode"  # "mode": mean of the heaviest mode (deterministic); "sample"
 
-    # Video prompting at inference: a prompt dataset (robot or human videos tagged with task strings).
+    # How the frozen planner's image features are reused during training (docs/policies.md):
+    # "cache": per dataset frame, kept across steps; "batch": once per unique frame of a batch;
+    # "none": recomputed for every window position and goal (the straightforward version).
+    planner_feature_reuse: str = "cache"
+
+    # Video prompting at inference: a prompt dataset (robot or human videos tagged with task
+    # strings). The prompt index follows the robot's progress: the prompt frame whose effector
+    # position is nearest to the robot's, searched `prompt_search_window` frames ahead of the current
+    # one; after more than `prompt_max_wait` steps without progress it advances by one anyway; the
+    # goal is `prompt_goal_gap` frames ahead of it. "fixed_rate": goal = gap + step (the paper text).
     prompt_dataset_repo_id: str | None = None
     prompt_dataset_root: str | None = None
+    prompt_mode: str = "progress"
+    prompt_goal_gap: int = 100
+    prompt_search_window: int = 30
+    prompt_max_wait: int = 5
+    use_fused_encoders_at_inference: bool = True
 
+    video_backend: str | None = None
+
+    # Proprioception and actions are MIN_MAX-normalised; the effector position (planner input)
+    # stays in world-frame metres, the planner's frame (see processor_mimicplay.py).
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
             "VISUAL": NormalizationMode.IDENTITY,
@@ -52,28 +131,67 @@ class MimicPlayConfig(PreTrainedConfig):
 
     optimizer_lr: float = 1e-4
     optimizer_weight_decay: float = 0.0
+    optimizer_grad_clip_norm: float = 10.0
+    scheduler_decay_factor: float = 0.1
+    scheduler_milestones: list[float] = field(default_factory=lambda: [0.3, 0.6])
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 1 <= self.goal_horizon_min <= self.goal_horizon_max:
+            raise ValueError(
+                f"Need 1 <= goal_horizon_min <= goal_horizon_max, got [{self.goal_horizon_min}, "
+                f"{self.goal_horizon_max}]."
+            )
+        if self.context_length < 1:
+            raise ValueError(f"context_length must be >= 1, got {self.context_length}.")
+        if self.n_embd % self.n_head:
+            raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
+        if not self.head_hidden_dims:
+            raise ValueError("head_hidden_dims needs at least one layer.")
+        for name, value, choices in (
+            ("planner_feature_reuse", self.planner_feature_reuse, PLANNER_FEATURE_REUSE),
+            ("prompt_mode", self.prompt_mode, PROMPT_MODES),
+            ("action_selection", self.action_selection, ACTION_SELECTION),
+        ):
+            if value not in choices:
+                raise ValueError(f"{name} must be one of {choices}, got '{value}'.")
+        if self.prompt_goal_gap < 0 or self.prompt_search_window < 1 or self.prompt_max_wait < 0:
+            raise ValueError("Need prompt_goal_gap >= 0, prompt_search_window >= 1 and prompt_max_wait >= 0.")
 
     def get_optimizer_preset(self) -> AdamWConfig:
-        return AdamWConfig(lr=self.optimizer_lr, weight_decay=self.optimizer_weight_decay)
+        return AdamWConfig(
+            lr=self.optimizer_lr,
+            weight_decay=self.optimizer_weight_decay,
+            grad_clip_norm=self.optimizer_grad_clip_norm,
+        )
 
-    def get_scheduler_preset(self) -> None:
-        return None
+    def get_scheduler_preset(self) -> StepDecaySchedulerConfig:
+        return StepDecaySchedulerConfig(
+            decay_factor=self.scheduler_decay_factor, milestones=list(self.scheduler_milestones)
+        )
 
     def validate_features(self) -> None:
-        missing = [key for key in (self.wrist_image_key, self.state_key) if key not in self.input_features]
+        needed = [self.wrist_image_key, self.state_key]
+        if self.use_planner:
+            needed.append(self.effector_key)
+            if self.planner_config is not None:
+                needed += list(self.planner_config.get("image_keys", []))
+        else:
+            needed += list(self.goal_image_keys)
+        missing = [key for key in needed if key not in self.input_features]
         if missing:
             raise ValueError(
-                f"mimicplay needs the dataset features {missing}, which this dataset lacks; robot demos from "
+                f"mimicplay needs the features {missing}, which this dataset / env lacks; robot demos from "
                 "`mimicplay-generate robot-demos` have them (docs/architecture.md)."
             )
 
     @property
-    def observation_delta_indices(self) -> None:
-        return None
+    def observation_delta_indices(self) -> list[int]:
+        return list(range(1 - self.context_length, 1))  # the window ends at the current step
 
     @property
-    def action_delta_indices(self) -> None:
-        return None
+    def action_delta_indices(self) -> list[int]:
+        return list(range(1 - self.context_length, 1))
 
     @property
     def reward_delta_indices(self) -> None:

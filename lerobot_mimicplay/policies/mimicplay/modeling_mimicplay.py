@@ -1,0 +1,443 @@
+"""MimicPlay stage 2: the plan-guided GPT controller, as a LeRobot policy.
+
+Per step t a token [wrist feature w_t, proprioception feature e_t, conditioning c_t] is projected
+to `n_embd`; a causal transformer runs over the last T tokens; an MLP head and a GMM give the
+action. c_t is the frozen planner's latent plan p_t (MimicPlay) or, for the GC-BC (BC-trans)
+baseline, trainable features of the current and goal third-person views.
+
+Training windows come from LeRobot's loader (`observation_delta_indices` = the last T steps, so
+every camera of the window is decoded by its workers). The goal frame of a window (H ~ U[min, max]
+steps after its current step) and the planner features are handled here: see
+`planner_feature_reuse` and feature_cache.py.
+
+Inference replans every step: the planner runs on the current views and the goal frame that the
+prompt video gives for this step (prompting.py); the tokens of the previous T - 1 steps are kept.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.utils.constants import ACTION
+from lerobot_mimicplay.hub import LocalPathError, hub_is_offline, require_local_checkpoint
+from lerobot_mimicplay.policies.common.frames import DatasetFrames, sample_goal_indices
+from lerobot_mimicplay.policies.common.gmm import (
+    GaussianMixtureHead,
+    mixture_log_prob,
+    mixture_most_likely_mean,
+    mixture_sample,
+)
+from lerobot_mimicplay.policies.common.vision import ImageEncoder, fused_inference_copy
+from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import LatentPlanner, mlp, module_key
+
+from .configuration_mimicplay import MimicPlayConfig
+from .feature_cache import FrameFeatureCache
+from .gpt import CausalTransformer
+from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
+from .prompting import PromptLibrary, PromptProgress
+
+logger = logging.getLogger(__name__)
+
+ENCODE_CHUNK = 64  # frames per encoder call when encoding many frames without gradients
+
+
+class MimicPlayPolicy(PreTrainedPolicy):
+    """Stage 2 (and the GC-BC baseline) for `lerobot-train` / `lerobot-eval` / `lerobot-rollout`."""
+
+    config_class = MimicPlayConfig
+    name = "mimicplay"
+
+    def __init__(
+        self,
+        config: MimicPlayConfig,
+        dataset_meta: Any | None = None,
+        weights_from_checkpoint: bool = False,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(config)
+        self.config = config
+        self.planner: LatentPlanner | None = None
+        if config.use_planner:
+            self._build_planner(weights_from_checkpoint)
+        config.validate_features()
+
+        if config.use_planner:
+            self.conditioning_keys = list(self.planner.image_keys)
+            conditioning_dim = self.planner.config.latent_plan_dim
+        else:
+            self.conditioning_keys = list(config.goal_image_keys)
+            self.goal_encoders = nn.ModuleDict({module_key(k): self._image_encoder() for k in self.conditioning_keys})
+            conditioning_dim = 2 * len(self.conditioning_keys) * config.image_feature_dim
+
+        state_dim = config.input_features[config.state_key].shape[0]
+        action_dim = config.output_features[ACTION].shape[0] if ACTION in config.output_features else 7
+        self.wrist_encoder = self._image_encoder()
+        self.proprio = nn.Linear(state_dim, config.proprio_feature_dim)
+        self.token = nn.Linear(config.image_feature_dim + config.proprio_feature_dim + conditioning_dim, config.n_embd)
+        self.transformer = CausalTransformer(
+            config.context_length, config.n_layer, config.n_head, config.n_embd, config.dropout
+        )
+        self.head = mlp(config.n_embd, config.head_hidden_dims)
+        self.action_head = GaussianMixtureHead(
+            config.head_hidden_dims[-1],
+            action_dim,
+            config.gmm_modes,
+            config.gmm_min_std,
+            config.gmm_std_activation,
+            tanh_means=True,  # actions are MIN_MAX-normalised to [-1, 1]
+        )
+
+        self._train_root: Path | None = None
+        self._train_repo_id: str | None = None
+        self._train_frames: DatasetFrames | None = None
+        self._caches: dict[str, FrameFeatureCache] = {}
+        self._prompts: PromptLibrary | None = None
+        self._prompt_banks: dict[int, Tensor] = {}
+        self._fused: dict[str, nn.Module] | None = None
+        self.reset()
+        if dataset_meta is not None:
+            self.attach_dataset(dataset_meta.root, dataset_meta.repo_id)
+
+    # ------------------------------------------------------------------------------ construction
+    def _image_encoder(self) -> ImageEncoder:
+        cfg = self.config
+        return ImageEncoder(
+            cfg.image_feature_dim,
+            cfg.vision_backbone,
+            cfg.pretrained_backbone_weights,
+            cfg.spatial_softmax_keypoints,
+            cfg.vision_resnet_stages,
+        )
+
+    def _build_planner(self, weights_from_checkpoint: bool) -> None:
+        """Fresh training reads the stage-1 folder and embeds its config; loading a stage-2 checkpoint
+        rebuilds the planner from the embedded config (its weights are in this checkpoint)."""
+        cfg = self.config
+        if weights_from_checkpoint:
+            if cfg.planner_config is None:
+                raise ValueError(
+                    "This mimicplay checkpoint has no embedded planner config (config.json: planner_config); "
+                    "it was not written by this version of lerobot-mimicplay. Retrain stage 2."
+                )
+            planner_cfg = planner_config_from_dict(cfg.planner_config)
+            planner_cfg.device = cfg.device
+            self.planner = LatentPlanner(planner_cfg)
+            freeze(self.planner)
+            return
+        if cfg.planner_path is None:
+            raise ValueError(
+                "mimicplay (stage 2) needs the stage-1 planner: pass `--policy.planner_path=DIR` (a "
+                "mimicplay_planner checkpoint, e.g. outputs/train/RUN/checkpoints/last/pretrained_model), or "
+                "train the GC-BC baseline with `--policy.use_planner=false`."
+            )
+        planner_cfg, self.planner = load_planner(cfg.planner_path, device="cpu")
+        cfg.planner_config = planner_config_to_dict(planner_cfg)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_name_or_path: str | Path, **kwargs: Any) -> MimicPlayPolicy:
+        """Load a stage-2 folder; it is self-contained (planner config and weights inside).
+
+        Loads strictly: a checkpoint missing any weight (e.g. the planner's) is an error, not a
+        silently random module."""
+        path = Path(str(pretrained_name_or_path)).expanduser()
+        if path.exists() or hub_is_offline():
+            try:
+                path = require_local_checkpoint(path, what="mimicplay (stage-2) checkpoint")
+            except LocalPathError:
+                raise
+            pretrained_name_or_path = path
+        kwargs.setdefault("strict", True)
+        return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
+
+    # ----------------------------------------------------------------------------------- modes
+    def train(self, mode: bool = True) -> MimicPlayPolicy:
+        super().train(mode)
+        if self.planner is not None:
+            self.planner.eval()  # frozen: dropout off, BatchNorm statistics fixed
+        if mode:
+            self._invalidate_inference_state()
+        return self
+
+    def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
+        result = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self._invalidate_inference_state()
+        return result
+
+    def _invalidate_inference_state(self) -> None:
+        self._fused = None
+        self._prompt_banks = {}
+        if self.planner is not None:
+            self.planner.use_fused_encoders(False)
+
+    def reset(self) -> None:
+        """Start of an episode: forget the token history and the prompt progress of every env."""
+        self._history: deque[Tensor] | None = None
+        self._progress: dict[int, tuple[str, PromptProgress]] = {}
+
+    def get_optim_params(self) -> Any:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    # ------------------------------------------------------------------------------ data sources
+    def attach_dataset(self, root: str | Path, repo_id: str | None = None) -> None:
+        """Name the training dataset whose goal frames `forward` reads (lerobot-train does this)."""
+        self._train_root, self._train_repo_id = Path(root), repo_id
+        self._train_frames = None
+
+    def _training_frames(self) -> DatasetFrames:
+        if self._train_frames is None:
+            if self._train_root is None:
+                raise RuntimeError(
+                    "mimicplay.forward needs the training dataset to read goal frames: it is set by lerobot-train "
+                    "(dataset_meta) or by `policy.attach_dataset(root)`."
+                )
+            self._train_frames = DatasetFrames(self._train_root, self._train_repo_id, (), self.config.video_backend)
+        return self._train_frames
+
+    # -------------------------------------------------------------------------------- features
+    def _encode_conditioning_views(self, images: dict[str, Tensor]) -> Tensor:
+        """{view: (N, 3, H, W)} -> (N, V, F) with the planner's (frozen) or GC-BC's encoders."""
+        if self.planner is not None:
+            return self.planner.encode(images)
+        if self._fused is not None and not torch.is_grad_enabled():
+            return torch.stack(
+                [self._fused[k](images[k].contiguous(memory_format=torch.channels_last)) for k in self.conditioning_keys],
+                dim=-2,
+            )
+        return torch.stack([self.goal_encoders[module_key(k)](images[k]) for k in self.conditioning_keys], dim=-2)
+
+    def _encode_wrist(self, images: Tensor) -> Tensor:
+        if self._fused is not None and not torch.is_grad_enabled():
+            return self._fused["wrist"](images.contiguous(memory_format=torch.channels_last))
+        return self.wrist_encoder(images)
+
+    @torch.no_grad()
+    def _encode_many(self, images: dict[str, Tensor]) -> Tensor:
+        n = len(next(iter(images.values())))
+        parts = [
+            self._encode_conditioning_views({k: v[i : i + ENCODE_CHUNK] for k, v in images.items()})
+            for i in range(0, n, ENCODE_CHUNK)
+        ]
+        return torch.cat(parts) if parts else torch.zeros(0, len(self.conditioning_keys), self.config.image_feature_dim)
+
+    def _conditioning(self, current: Tensor, goal: Tensor, effector: Tensor) -> Tensor:
+        """c_t from per-view features of the current (..., V, F) and goal (..., V, F) frames."""
+        if self.planner is not None:
+            with torch.no_grad():
+                return self.planner.plan(current, goal, effector)
+        return torch.cat([current.flatten(-2), goal.flatten(-2)], dim=-1)
+
+    def _tokens(self, wrist_features: Tensor, state: Tensor, conditioning: Tensor) -> Tensor:
+        return self.token(torch.cat([wrist_features, self.proprio(state), conditioning], dim=-1))
+
+    # ---------------------------------------------------------------------------------- training
+    def forward(self, batch: dict[str, Any], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
+        cfg = self.config
+        wrist = batch[cfg.wrist_image_key]
+        if wrist.ndim != 5:
+            raise ValueError(
+                f"mimicplay.forward expects windows of {cfg.context_length} steps ((B, T, C, H, W) images); got "
+                f"{tuple(wrist.shape)}. LeRobot builds them from the config's observation_delta_indices."
+            )
+        b, t = wrist.shape[:2]
+        frames = self._training_frames()
+        index = batch["index"].reshape(-1).long().cpu()
+        start, end = frames.episode_bounds(batch["episode_index"].reshape(-1))
+        window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+        goal_index = sample_goal_indices(index, end, cfg.goal_horizon_min, cfg.goal_horizon_max)
+
+        current, goal, encoded = self._window_features(batch, frames, window, goal_index)
+        conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
+        wrist_features = self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t))
+        hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning))
+        params = self.action_head(self.head(hidden))
+        nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
+        keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
+        keep = keep.to(nll.device).float()
+        per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
+        loss = (nll * keep).sum() / keep.sum().clamp(min=1)
+        info = {"action_nll": loss.item(), "planner_frames_encoded": float(encoded)}
+        return (per_sample if reduction == "none" else loss), info
+
+    def _window_features(
+        self, batch: dict[str, Any], frames: DatasetFrames, window: Tensor, goal_index: Tensor
+    ) -> tuple[Tensor, Tensor, int]:
+        """Per-view features of every window frame (B, T, V, F) and of the goal frames (B, V, F), and
+        how many frames went through the encoders."""
+        keys = self.conditioning_keys
+        b, t = window.shape
+        device = batch[keys[0]].device
+        reuse = self.config.planner_feature_reuse if self.planner is not None else "none"
+        if reuse == "none":
+            grad = self.planner is None  # GC-BC trains its encoders end to end
+            with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
+                current = self._encode_conditioning_views({k: batch[k].flatten(0, 1) for k in keys})
+                goal = self._encode_conditioning_views({k: frames.images(k, goal_index).to(device) for k in keys})
+            return current.unflatten(0, (b, t)), goal, b * t + b
+
+        wanted = torch.cat([window.flatten(), goal_index])
+        if reuse == "cache":
+            cache = self._cache_for(frames, device)
+            todo = cache.missing(wanted)
+        else:
+            todo = torch.unique(wanted)
+        features = self._encode_frames(todo, batch, window.flatten(), frames, device)
+        if reuse == "cache":
+            cache.store(todo, features)
+            cache.count(len(wanted), len(todo))
+            all_features = cache.lookup(wanted)
+        else:
+            position = {int(i): p for p, i in enumerate(todo.tolist())}
+            all_features = features[torch.tensor([position[int(i)] for i in wanted.tolist()], dtype=torch.long)]
+        return all_features[: b * t].unflatten(0, (b, t)), all_features[b * t :], len(todo)
+
+    def _encode_frames(
+        self, todo: Tensor, batch: dict[str, Any], window_flat: Tensor, frames: DatasetFrames, device: torch.device
+    ) -> Tensor:
+        """Features of frames `todo`, taking images from the batch's windows where the frame is one of
+        them (already decoded by the loader) and decoding the rest (goal frames) from disk."""
+        if len(todo) == 0:
+            return torch.zeros(0, len(self.conditioning_keys), self.config.image_feature_dim, device=device)
+        first_position: dict[int, int] = {}
+        for position, frame in enumerate(window_flat.tolist()):
+            first_position.setdefault(frame, position)
+        from_batch = [i for i, frame in enumerate(todo.tolist()) if frame in first_position]
+        from_disk = [i for i, frame in enumerate(todo.tolist()) if frame not in first_position]
+        images = {}
+        for key in self.conditioning_keys:
+            parts = []
+            if from_batch:
+                rows = torch.tensor([first_position[int(todo[i])] for i in from_batch])
+                parts.append(batch[key].flatten(0, 1)[rows.to(device)])
+            if from_disk:
+                parts.append(frames.images(key, todo[from_disk]).to(device))
+            images[key] = torch.cat(parts)
+        encoded = self._encode_many(images)
+        order = torch.tensor(from_batch + from_disk)
+        out = torch.empty_like(encoded)
+        out[order.to(device)] = encoded
+        return out
+
+    def _cache_for(self, frames: DatasetFrames, device: torch.device) -> FrameFeatureCache:
+        key = str(frames.root)
+        if key not in self._caches:
+            capacity = int(frames._index_of_row.max()) + 1
+            self._caches[key] = FrameFeatureCache(
+                capacity, len(self.conditioning_keys), self.config.image_feature_dim, device
+            )
+        return self._caches[key]
+
+    # --------------------------------------------------------------------------------- inference
+    def _prompt_library(self) -> PromptLibrary:
+        if self._prompts is None:
+            cfg = self.config
+            if cfg.prompt_dataset_root is None:
+                raise ValueError(
+                    "mimicplay picks its goal frames from a prompt video at inference: pass "
+                    "`--policy.prompt_dataset_root=DIR` (a prompt dataset, e.g. from `mimicplay-generate prompts`)."
+                )
+            valid_key = self.planner.config.effector_valid_key if self.planner is not None else None
+            self._prompts = PromptLibrary(
+                cfg.prompt_dataset_root,
+                cfg.prompt_dataset_repo_id,
+                self.conditioning_keys,
+                cfg.effector_key,
+                valid_key,
+                cfg.video_backend,
+            )
+        return self._prompts
+
+    def _prompt_bank(self, episode: int, device: torch.device) -> Tensor:
+        """Per-view features (L, V, F) of every frame of a prompt episode, computed once: the encoders
+        are fixed at inference, and this keeps the per-step cost to the current frames."""
+        if episode not in self._prompt_banks:
+            library = self._prompt_library()
+            images = {k: library.images(k, episode) for k in self.conditioning_keys}
+            for key, frames in images.items():
+                expected = tuple(self.config.input_features[key].shape[-2:])
+                if tuple(frames.shape[-2:]) != expected:
+                    raise ValueError(
+                        f"Prompt '{library.root}' has {key} frames of size {tuple(frames.shape[-2:])}, but the policy was "
+                        f"trained on {expected}: record the prompt at the training resolution."
+                    )
+            self._prompt_banks[episode] = self._encode_many({k: v.to(device) for k, v in images.items()})
+        return self._prompt_banks[episode]
+
+    def _progress_for(self, env: int, task: str) -> PromptProgress:
+        current = self._progress.get(env)
+        if current is None or current[0] != task:
+            cfg = self.config
+            library = self._prompt_library()
+            episode = library.episode_for(task)
+            path, valid = library.effector_path(episode)
+            progress = PromptProgress(
+                path, valid, cfg.prompt_mode, cfg.prompt_goal_gap, cfg.prompt_search_window, cfg.prompt_max_wait
+            )
+            progress.episode = episode  # type: ignore[attr-defined]
+            self._progress[env] = (task, progress)
+        return self._progress[env][1]
+
+    def prompt_progress(self, env: int = 0) -> PromptProgress | None:
+        """The prompt state of env `env` in the current episode (None before its first step)."""
+        entry = self._progress.get(env)
+        return entry[1] if entry else None
+
+    def _ensure_fused(self) -> None:
+        if self._fused is not None or not self.config.use_fused_encoders_at_inference:
+            return
+        fused = {"wrist": fused_inference_copy(self.wrist_encoder)}
+        if self.planner is not None:
+            self.planner.use_fused_encoders(True)
+        else:
+            fused.update({k: fused_inference_copy(self.goal_encoders[module_key(k)]) for k in self.conditioning_keys})
+        self._fused = fused
+
+    @torch.no_grad()
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        """One action per env for the current observation; replans with the prompt every step."""
+        cfg = self.config
+        if self.training:
+            raise RuntimeError("select_action runs in eval mode: call policy.eval() first.")
+        self._ensure_fused()
+        state = batch[cfg.state_key]
+        n = state.shape[0]
+        tasks = batch.get("task")
+        if tasks is None:
+            raise ValueError(
+                "mimicplay needs the episode's task string in the batch under 'task' to pick its prompt video "
+                "(lerobot-eval and lerobot-rollout put it there; pass `--task` to lerobot-rollout)."
+            )
+        tasks = [tasks] * n if isinstance(tasks, str) else list(tasks)
+        if cfg.effector_key not in batch:
+            raise ValueError(f"mimicplay needs '{cfg.effector_key}' in the observation to follow the prompt video.")
+        effector = batch[cfg.effector_key]
+        goal_rows = []
+        for env, task in enumerate(tasks):
+            progress = self._progress_for(env, task)
+            bank = self._prompt_bank(progress.episode, state.device)  # type: ignore[attr-defined]
+            goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
+        goal = torch.stack(goal_rows)
+        current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys})
+        conditioning = self._conditioning(current, goal, effector)
+        token = self._tokens(self._encode_wrist(batch[cfg.wrist_image_key]), state, conditioning)
+        if self._history is None or self._history[0].shape[0] != n:
+            # Pad like LeRobot pads training windows at an episode start: copies of the first step.
+            self._history = deque([token] * cfg.context_length, maxlen=cfg.context_length)
+        else:
+            self._history.append(token)
+        hidden = self.transformer(torch.stack(list(self._history), dim=1))[:, -1]
+        params = self.action_head(self.head(hidden))
+        if cfg.action_selection == "sample":
+            return mixture_sample(params)
+        return mixture_most_likely_mean(params)
+
+    @torch.no_grad()
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        """A chunk of one action (B, 1, action_dim); advances the episode state like select_action."""
+        return self.select_action(batch)[:, None]
