@@ -14,6 +14,7 @@ What it guarantees, so that each producer does not have to:
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -87,6 +88,11 @@ class HumanPlayDatasetWriter:
         self._frames_in_episode = 0
 
         existing = read_mimicplay_meta(self.root)
+        if self._is_empty_human_play(existing):
+            # A dataset we created but never saved an episode into (a run that failed early) holds
+            # nothing; starting it afresh loses nothing and lets the next run choose its settings.
+            shutil.rmtree(self.root)
+            existing = None
         if (self.root / "meta" / "info.json").is_file():
             self._check_resumable(existing)
             self.meta = existing
@@ -115,6 +121,17 @@ class HumanPlayDatasetWriter:
             write_mimicplay_meta(self.root, self.meta)
 
     # ---- opening ---------------------------------------------------------------------------------
+    def _is_empty_human_play(self, existing: dict[str, Any] | None) -> bool:
+        from lerobot.datasets import LeRobotDatasetMetadata
+
+        if existing is None or existing.get("kind") != DATA_KIND_HUMAN_PLAY or existing.get("episodes"):
+            return False
+        if not (self.root / "meta" / "info.json").is_file():
+            return False
+        if any((self.root / "data").rglob("*.parquet")):
+            return False
+        return LeRobotDatasetMetadata(self.repo_id, root=self.root).total_episodes == 0
+
     def _check_resumable(self, existing: dict[str, Any] | None) -> None:
         from lerobot.datasets import LeRobotDatasetMetadata
 
