@@ -181,3 +181,131 @@ def make_human_play(root: Path, invalid_every: int = 0, **spec_kwargs) -> Path:
 
 def make_prompts(root: Path, **spec_kwargs) -> Path:
     return make_dataset(root, DATA_KIND_PROMPTS, SyntheticSpec(**spec_kwargs))
+
+
+# ------------------------------------------------------------------------------ tiny test models
+# Small enough for 2 CPU cores: 32 px images, the ResNet trunk cut after stage 2 (4x4 feature
+# cells, so spatial softmax still sees space), tiny MLP and transformer.
+TINY_PLANNER = {
+    "vision_resnet_stages": 2,
+    "spatial_softmax_keypoints": 8,
+    "image_feature_dim": 16,
+    "mlp_hidden_dims": [32, 32],
+    "gmm_modes": 3,
+    "goal_horizon_min": 2,
+    "goal_horizon_max": 6,
+    "trajectory_points": 4,
+}
+TINY_CONTROLLER = {
+    "vision_resnet_stages": 2,
+    "spatial_softmax_keypoints": 8,
+    "image_feature_dim": 16,
+    "proprio_feature_dim": 8,
+    "context_length": 3,
+    "n_layer": 1,
+    "n_head": 2,
+    "n_embd": 32,
+    "head_hidden_dims": [32, 16],
+    "gmm_modes": 3,
+    "goal_horizon_min": 2,
+    "goal_horizon_max": 6,
+    "prompt_goal_gap": 5,
+    "prompt_search_window": 6,
+    "prompt_max_wait": 2,
+}
+
+
+def cli_overrides(settings: dict) -> list[str]:
+    """`--policy.key=value` arguments for lerobot-train from a settings dict."""
+    import json as _json
+
+    return [f"--policy.{k}={_json.dumps(v) if isinstance(v, list) else v}" for k, v in settings.items()]
+
+
+def tiny_planner_policy(dataset_root: Path, **overrides):
+    """A fresh tiny `MimicPlayPlannerPolicy` built the way lerobot-train builds it (make_policy)."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
+
+    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
+    config = MimicPlayPlannerConfig(device="cpu", **{**TINY_PLANNER, "kl_weight": 0.0, **overrides})
+    return make_policy(config, ds_meta=meta)
+
+
+def tiny_controller_policy(dataset_root: Path, **overrides):
+    """A fresh tiny `MimicPlayPolicy` (make_policy, as lerobot-train does)."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig
+
+    meta = LeRobotDatasetMetadata(f"local/{dataset_root.name}", root=dataset_root)
+    config = MimicPlayConfig(device="cpu", **{**TINY_CONTROLLER, **overrides})
+    return make_policy(config, ds_meta=meta)
+
+
+def training_batch(policy, dataset_root: Path, batch_size: int = 4, seed: int = 0) -> dict:
+    """One preprocessed batch exactly as lerobot-train builds it (delta timestamps, uint8 -> float,
+    the policy's own preprocessor)."""
+    import torch
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.policies.factory import make_pre_post_processors
+
+    meta_ds = LeRobotDataset(f"local/{dataset_root.name}", root=dataset_root)
+    delta = resolve_delta_timestamps(policy.config, meta_ds.meta)
+    dataset = LeRobotDataset(
+        f"local/{dataset_root.name}", root=dataset_root, delta_timestamps=delta, return_uint8=True
+    )
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=True, generator=torch.Generator().manual_seed(seed)
+    )
+    batch = next(iter(loader))
+    for key in dataset.meta.camera_keys:
+        if batch[key].dtype == torch.uint8:
+            batch[key] = batch[key].float() / 255.0
+    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
+    return preprocessor(batch)
+
+
+def observation_from_window(batch: dict, step: int = -1) -> dict:
+    """A single-step observation (what lerobot-eval passes to select_action) cut from a window batch."""
+    obs = {
+        k: (v[:, step] if v.ndim >= 3 else v)
+        for k, v in batch.items()
+        if k.startswith("observation.") and not k.endswith("_is_pad")
+    }
+    obs["task"] = list(batch["task"])
+    return obs
+
+
+# ---------------------------------------------------------------------------------- fixtures
+import pytest  # noqa: E402  (fixtures below are imported by the test modules that use them)
+
+
+@pytest.fixture(scope="session")
+def robot_demos_root(tmp_path_factory) -> Path:
+    return make_robot_demos(tmp_path_factory.mktemp("data") / "robot_demos")
+
+
+@pytest.fixture(scope="session")
+def human_play_root(tmp_path_factory) -> Path:
+    return make_human_play(tmp_path_factory.mktemp("data") / "human_play", invalid_every=5, frames_per_episode=40)
+
+
+@pytest.fixture(scope="session")
+def prompts_root(tmp_path_factory) -> Path:
+    return make_prompts(tmp_path_factory.mktemp("data") / "prompts", episodes=3)
+
+
+@pytest.fixture(scope="session")
+def planner_checkpoint(tmp_path_factory, human_play_root) -> Path:
+    """A saved tiny stage-1 checkpoint folder (untrained weights are enough for plumbing tests)."""
+    import torch
+
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp("ckpt") / "planner" / "pretrained_model"
+    tiny_planner_policy(human_play_root).save_pretrained(folder)
+    return folder

@@ -1,0 +1,223 @@
+"""Stage 2 (`mimicplay`): training forward, planner-feature reuse, checkpoints, baselines."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    TINY_CONTROLLER,
+    human_play_root,
+    observation_from_window,
+    planner_checkpoint,
+    prompts_root,
+    robot_demos_root,
+    tiny_controller_policy,
+    training_batch,
+)
+
+from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_ROBOT_STATE
+from lerobot_mimicplay.hub import LocalPathError
+from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig, StepDecaySchedulerConfig
+from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+
+
+@pytest.fixture
+def controller(robot_demos_root, planner_checkpoint, prompts_root):
+    torch.manual_seed(0)
+    return tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root)
+    )
+
+
+def test_forward_shapes_and_frozen_planner(controller, robot_demos_root):
+    batch = training_batch(controller, robot_demos_root, batch_size=4)
+    t = TINY_CONTROLLER["context_length"]
+    assert batch["observation.images.wrist"].shape[:2] == (4, t)
+    loss, info = controller(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert all(p.grad is None for p in controller.planner.parameters())
+    assert controller.wrist_encoder.project.weight.grad is not None
+    trainable = {id(p) for p in controller.get_optim_params()}
+    assert not any(id(p) in trainable for p in controller.planner.parameters())
+    controller.train()
+    assert not controller.planner.training  # stays in eval mode (BatchNorm statistics fixed)
+    per_sample, _ = controller(batch, reduction="none")
+    assert per_sample.shape == (4,)
+
+
+@pytest.mark.parametrize("reuse", ["batch", "cache"])
+def test_feature_reuse_gives_the_same_loss_as_recomputing(robot_demos_root, planner_checkpoint, reuse):
+    torch.manual_seed(0)
+    straightforward = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), planner_feature_reuse="none", dropout=0.0
+    )
+    reusing = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), planner_feature_reuse=reuse, dropout=0.0
+    )
+    reusing.load_state_dict(straightforward.state_dict())
+    for seed in (1, 2):
+        batch = training_batch(straightforward, robot_demos_root, batch_size=4, seed=seed)
+        torch.manual_seed(seed)
+        expected, info_none = straightforward(batch)
+        torch.manual_seed(seed)
+        got, info_reuse = reusing(batch)
+        torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-4)
+        assert info_reuse["planner_frames_encoded"] <= info_none["planner_frames_encoded"]
+
+
+def test_cache_encodes_each_frame_once(controller, robot_demos_root):
+    batch = training_batch(controller, robot_demos_root, batch_size=4, seed=5)
+    torch.manual_seed(0)
+    _, first = controller(batch)
+    torch.manual_seed(0)
+    _, second = controller(batch)
+    assert first["planner_frames_encoded"] > 0 and second["planner_frames_encoded"] == 0
+    cache = next(iter(controller._caches.values()))
+    assert cache.hits > 0 and cache.filled.sum().item() == first["planner_frames_encoded"]
+
+
+def test_padding_at_episode_start_is_not_supervised(controller, robot_demos_root):
+    batch = training_batch(controller, robot_demos_root, batch_size=8, seed=0)
+    pad = batch["action_is_pad"].clone()
+    pad[0, 0] = True
+    batch["action_is_pad"] = pad
+    torch.manual_seed(0)
+    base, _ = controller(batch)
+    batch["action"] = batch["action"].clone()
+    batch["action"][0, 0] += 5.0  # a padded target: must not matter
+    torch.manual_seed(0)
+    moved, _ = controller(batch)
+    assert base.item() == pytest.approx(moved.item(), rel=1e-5)
+
+
+def test_effector_stays_in_metres_and_state_is_normalised(controller, robot_demos_root):
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    dataset = LeRobotDataset("local/robot_demos", root=robot_demos_root)
+    pre, _ = make_pre_post_processors(controller.config, dataset_stats=dataset.meta.stats)
+    sample = dataset[3]
+    out = pre({OBS_EFFECTOR_POSITION: sample[OBS_EFFECTOR_POSITION], OBS_ROBOT_STATE: sample[OBS_ROBOT_STATE]})
+    torch.testing.assert_close(out[OBS_EFFECTOR_POSITION].reshape(-1), sample[OBS_EFFECTOR_POSITION])
+    assert not torch.allclose(out[OBS_ROBOT_STATE].reshape(-1), sample[OBS_ROBOT_STATE])
+    assert out[OBS_ROBOT_STATE].abs().max() <= 1.0 + 1e-5
+
+
+def test_save_load_round_trip_gives_identical_actions(controller, robot_demos_root, tmp_path):
+    batch = training_batch(controller, robot_demos_root, batch_size=2, seed=4)
+    controller.eval()
+    obs = observation_from_window(batch)
+    actions = [controller.select_action(obs) for _ in range(4)]
+    controller.save_pretrained(tmp_path / "ckpt")
+    loaded = MimicPlayPolicy.from_pretrained(tmp_path / "ckpt")
+    loaded.reset()
+    for expected in actions:
+        assert torch.equal(loaded.select_action(obs), expected)
+    assert actions[0].shape == (2, 7)
+
+
+def test_folder_copied_elsewhere_loads_and_acts_without_the_planner(
+    robot_demos_root, planner_checkpoint, prompts_root, tmp_path
+):
+    """The stage-2 folder is self-contained: the planner's config and weights travel inside it."""
+    planner_copy = tmp_path / "planner_copy"
+    shutil.copytree(planner_checkpoint, planner_copy)
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_copy), prompt_dataset_root=str(prompts_root))
+    policy.save_pretrained(tmp_path / "train_machine" / "ckpt")
+    shutil.rmtree(planner_copy)  # the planner folder is gone on the "other machine"
+    moved = tmp_path / "other_machine" / "ckpt"
+    shutil.copytree(tmp_path / "train_machine" / "ckpt", moved)
+    shutil.rmtree(tmp_path / "train_machine")
+    config = json.loads((moved / "config.json").read_text())
+    assert config["planner_config"]["type"] == "mimicplay_planner"
+    loaded = MimicPlayPolicy.from_pretrained(moved)
+    batch = training_batch(loaded, robot_demos_root, batch_size=2, seed=1)
+    policy.eval()
+    policy.reset()
+    obs = observation_from_window(batch)
+    assert torch.equal(loaded.select_action(obs), policy.select_action(obs))
+    for name, tensor in policy.planner.state_dict().items():
+        assert torch.equal(loaded.planner.state_dict()[name], tensor)
+
+
+def test_checkpoint_missing_planner_weights_is_an_error(controller, tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    controller.save_pretrained(tmp_path / "ckpt")
+    state = load_file(str(tmp_path / "ckpt" / "model.safetensors"))
+    save_file({k: v for k, v in state.items() if not k.startswith("planner.")}, str(tmp_path / "ckpt" / "model.safetensors"))
+    with pytest.raises(RuntimeError, match="planner"):
+        MimicPlayPolicy.from_pretrained(tmp_path / "ckpt")
+
+
+def test_wrong_paths_give_clear_errors(robot_demos_root, tmp_path):
+    with pytest.raises(ValueError, match="planner_path"):
+        tiny_controller_policy(robot_demos_root)
+    with pytest.raises(LocalPathError, match="stage-1 planner checkpoint"):
+        tiny_controller_policy(robot_demos_root, planner_path=str(tmp_path / "nowhere"))
+    with pytest.raises(LocalPathError, match="Hub id"):
+        MimicPlayPolicy.from_pretrained("someone/mimicplay-kitchen")
+
+
+def test_stage_two_checkpoint_is_not_a_planner(controller, robot_demos_root, tmp_path):
+    controller.save_pretrained(tmp_path / "stage2")
+    with pytest.raises(ValueError, match="stage-1"):
+        tiny_controller_policy(robot_demos_root, planner_path=str(tmp_path / "stage2"))
+
+
+def test_gc_bc_baseline_trains_its_goal_encoders_end_to_end(robot_demos_root, prompts_root):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, use_planner=False, prompt_dataset_root=str(prompts_root))
+    assert policy.planner is None and policy.config.planner_config is None
+    batch = training_batch(policy, robot_demos_root, batch_size=2)
+    loss, _ = policy(batch)
+    loss.backward()
+    assert policy.goal_encoders["observation_images_left"].project.weight.grad.abs().sum() > 0
+    policy.eval()
+    assert policy.select_action(observation_from_window(batch)).shape == (2, 7)
+
+
+def test_fused_inference_encoders_match_the_trained_ones(controller, robot_demos_root):
+    batch = training_batch(controller, robot_demos_root, batch_size=2, seed=2)
+    obs = observation_from_window(batch)
+    controller.eval()
+    controller.config.use_fused_encoders_at_inference = False
+    plain = controller.select_action(obs)
+    controller.reset()
+    controller.config.use_fused_encoders_at_inference = True
+    controller._invalidate_inference_state()
+    fused = controller.select_action(obs)
+    torch.testing.assert_close(fused, plain, rtol=1e-3, atol=1e-3)
+
+
+def test_step_decay_schedule():
+    model = torch.nn.Linear(1, 1)
+    optimizer = torch.optim.SGD(model.parameters(), lr=1.0)
+    scheduler = StepDecaySchedulerConfig().build(optimizer, num_training_steps=100)
+    lrs = []
+    for _ in range(100):
+        lrs.append(optimizer.param_groups[0]["lr"])
+        optimizer.step()
+        scheduler.step()
+    assert lrs[0] == 1.0 and lrs[29] == 1.0 and lrs[30] == pytest.approx(0.1) and lrs[60] == pytest.approx(0.01)
+    assert MimicPlayConfig(device="cpu").get_scheduler_preset().milestones == [0.3, 0.6]
+
+
+def test_paper_size_controller_shapes(planner_checkpoint):
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    config = MimicPlayConfig(device="cpu", use_planner=False)
+    config.input_features = {
+        k: PolicyFeature(FeatureType.VISUAL, (3, 84, 84))
+        for k in ("observation.images.left", "observation.images.right", "observation.images.wrist")
+    } | {OBS_ROBOT_STATE: PolicyFeature(FeatureType.STATE, (8,))}
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    policy = MimicPlayPolicy(config)
+    assert policy.transformer.block_size == 10 and len(policy.transformer.blocks) == 4
+    assert policy.token.out_features == 656 and policy.action_head.num_modes == 5
+    assert policy.action_head.min_std == 0.01

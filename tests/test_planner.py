@@ -1,0 +1,225 @@
+"""Stage 1 (`mimicplay_planner`): data access, loss terms, shapes, errors, save/load."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    TINY_PLANNER,
+    human_play_root,
+    make_robot_demos,
+    robot_demos_root,
+    tiny_planner_policy,
+    training_batch,
+)
+from torch import distributions as D
+
+from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
+from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices
+from lerobot_mimicplay.policies.common.kl import domain_feature_kl, feature_statistics, gaussian_kl
+from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
+from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import MimicPlayPlannerPolicy
+
+
+# ------------------------------------------------------------------------------------------ KL
+def test_gaussian_kl_matches_closed_form_value():
+    # KL(N(0, 1) || N(1, 4)) = 0.5 * (ln 4 + (1 + 1) / 4 - 1)
+    value = gaussian_kl(torch.tensor(0.0), torch.tensor(1.0), torch.tensor(1.0), torch.tensor(4.0))
+    assert value.item() == pytest.approx(0.5 * (math.log(4.0) + 0.5 - 1.0), rel=1e-6)
+
+
+def test_domain_kl_uses_batch_statistics_in_the_robot_to_human_direction():
+    g = torch.Generator().manual_seed(0)
+    robot = torch.randn(64, 5, generator=g, dtype=torch.float64) * 0.5 + 1.0
+    human = torch.randn(64, 5, generator=g, dtype=torch.float64) * 2.0 - 1.0
+    mean_r, var_r = feature_statistics(robot)
+    mean_h, var_h = feature_statistics(human)
+    expected = D.kl_divergence(D.Normal(mean_r, var_r.sqrt()), D.Normal(mean_h, var_h.sqrt())).mean()
+    torch.testing.assert_close(domain_feature_kl(robot, human), expected)
+    assert domain_feature_kl(robot, human) != pytest.approx(domain_feature_kl(human, robot).item())
+    assert domain_feature_kl(robot, robot.clone()).item() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_feature_statistics_need_two_frames():
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        feature_statistics(torch.zeros(1, 3))
+
+
+# ---------------------------------------------------------------------------------- frame access
+def test_goal_and_future_indices_stay_in_the_episode():
+    index = torch.tensor([0, 5, 38, 39])
+    end = torch.tensor([40, 40, 40, 40])
+    goals = torch.stack([sample_goal_indices(index, end, 3, 10) for _ in range(200)])
+    assert torch.all(goals >= torch.minimum(index + 3, end - 1)) and torch.all(goals <= end - 1)
+    assert torch.all(goals[:, 1] <= 15) and len(goals[:, 1].unique()) == 8  # U[3, 10] -> 8 values
+    future, inside = future_indices(index, end, points=4, stride=2)
+    assert future[1].tolist() == [7, 9, 11, 13] and inside[1].all()
+    assert future[2].tolist() == [39, 39, 39, 39] and inside[2].tolist() == [False] * 4
+    assert inside[0].all() and future[3].tolist() == [39] * 4
+
+
+@pytest.mark.parametrize("use_videos", [False, True])
+def test_dataset_frames_match_the_lerobot_loader(tmp_path, use_videos):
+    from lerobot.datasets import LeRobotDataset
+
+    root = make_robot_demos(tmp_path / "demos", episodes=2, frames_per_episode=12, use_videos=use_videos)
+    frames = DatasetFrames(root, lowdim_keys=(OBS_EFFECTOR_POSITION,))
+    loader_ds = LeRobotDataset("local/demos", root=root, return_uint8=True)
+    index = torch.tensor([11, 0, 13, 23, 13])
+    ours = frames.images(OBS_IMAGE_LEFT, index)
+    theirs = torch.stack([loader_ds[i][OBS_IMAGE_LEFT] for i in index.tolist()])
+    theirs = theirs.float() / 255.0 if theirs.dtype == torch.uint8 else theirs
+    torch.testing.assert_close(ours, theirs)
+    positions = torch.stack([loader_ds[i][OBS_EFFECTOR_POSITION] for i in index.tolist()])
+    torch.testing.assert_close(frames.lowdim(OBS_EFFECTOR_POSITION, index), positions)
+    start, end = frames.episode_bounds(torch.tensor([1, 0]))
+    assert start.tolist() == [12, 0] and end.tolist() == [24, 12]
+
+
+# ---------------------------------------------------------------------------------- the policy
+def test_forward_reads_the_right_trajectory_target(human_play_root, monkeypatch):
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root)
+    batch = training_batch(policy, human_play_root, batch_size=4)
+    captured = {}
+    original = policy.planner.trajectory_distribution
+
+    def spy(plan):
+        captured["plan"] = plan
+        return original(plan)
+
+    monkeypatch.setattr(policy.planner, "trajectory_distribution", spy)
+    loss, info = policy(batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    assert captured["plan"].shape == (4, TINY_PLANNER["mlp_hidden_dims"][-1])
+    assert set(info) == {"trajectory_loss", "kl", "valid_fraction"} and info["kl"] == 0.0
+
+    frames = policy._training_frames()
+    _, end = frames.episode_bounds(batch["episode_index"])
+    idx, inside = future_indices(batch["index"], end, TINY_PLANNER["trajectory_points"], 1)
+    raw = np.stack(
+        [frames.dataset.hf_dataset[int(i)][OBS_EFFECTOR_POSITION].numpy() for i in idx.flatten().tolist()]
+    ).reshape(4, -1, 3)
+    torch.testing.assert_close(frames.lowdim(OBS_EFFECTOR_POSITION, idx), torch.from_numpy(raw))
+
+
+def test_invalid_effector_frames_are_not_targets(human_play_root):
+    """Frames with effector_valid = 0 (lost tracking) are dropped from the target: moving such a
+    frame's stored position does not change the loss."""
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root, trajectory_points=6)
+    batch = training_batch(policy, human_play_root, batch_size=8, seed=3)
+    frames = policy._training_frames()
+    assert (frames._lowdim[policy.config.effector_valid_key] < 0.5).any()
+    torch.manual_seed(1)
+    loss_a, _ = policy(batch)
+    invalid_rows = (frames._lowdim[policy.config.effector_valid_key][:, 0] < 0.5).nonzero()[:, 0]
+    frames._lowdim[OBS_EFFECTOR_POSITION][invalid_rows] += 100.0
+    torch.manual_seed(1)
+    loss_b, _ = policy(batch)
+    assert loss_a.item() == pytest.approx(loss_b.item(), rel=1e-6)
+
+
+def test_kl_term_reads_robot_frames(human_play_root, robot_demos_root):
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root, kl_weight=10.0, kl_robot_dataset_root=str(robot_demos_root), kl_batch_size=6)
+    batch = training_batch(policy, human_play_root, batch_size=4)
+    loss, info = policy(batch)
+    assert info["kl"] > 0.0
+    assert loss.item() == pytest.approx(info["trajectory_loss"] + 10.0 * info["kl"], rel=1e-4)
+    loss.backward()
+    assert policy.planner.encoders["observation_images_left"].project.weight.grad.abs().sum() > 0
+
+
+def test_kl_without_robot_dataset_is_a_clear_error(human_play_root):
+    policy = tiny_planner_policy(human_play_root, kl_weight=1000.0)
+    batch = training_batch(policy, human_play_root, batch_size=2)
+    with pytest.raises(ValueError, match="kl_robot_dataset_root"):
+        policy(batch)
+
+
+def test_zero_percent_human_is_the_same_policy_on_robot_data(robot_demos_root):
+    """Pointed at robot demos (no KL dataset needed: both domains are robot), the planner trains."""
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(robot_demos_root, kl_weight=1000.0)
+    batch = training_batch(policy, robot_demos_root, batch_size=4)
+    loss, info = policy(batch)
+    assert torch.isfinite(loss) and info["kl"] == 0.0
+
+
+def test_mse_ablation_head(human_play_root):
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root, use_gmm=False)
+    batch = training_batch(policy, human_play_root, batch_size=4)
+    loss, _ = policy(batch)
+    assert torch.isfinite(loss) and loss.item() >= 0.0
+    assert isinstance(policy.planner.head, torch.nn.Linear)
+
+
+def test_a_few_steps_reduce_the_loss(human_play_root):
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root)
+    batch = training_batch(policy, human_play_root, batch_size=8)
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-3)
+    losses = []
+    for _ in range(15):
+        torch.manual_seed(7)  # same goals each step: a pure fit of one batch
+        loss, _ = policy(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] - 1.0
+
+
+def test_save_load_round_trip_gives_identical_trajectories(human_play_root, tmp_path):
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root).eval()
+    batch = training_batch(policy, human_play_root, batch_size=3)
+    goal = {k: batch[k].flip(0) for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT)}
+    before = policy.predict_trajectory(batch, goal)
+    assert before.shape == (3, TINY_PLANNER["trajectory_points"], 3)
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = MimicPlayPlannerPolicy.from_pretrained(tmp_path / "ckpt")
+    assert isinstance(loaded.config, MimicPlayPlannerConfig)
+    assert torch.equal(loaded.predict_trajectory(batch, goal), before)
+
+
+def test_planner_is_not_a_controller(human_play_root):
+    policy = tiny_planner_policy(human_play_root)
+    with pytest.raises(NotImplementedError, match="stage 2"):
+        policy.select_action({})
+
+
+def test_config_errors_name_the_problem():
+    with pytest.raises(ValueError, match="goal_horizon_min"):
+        MimicPlayPlannerConfig(device="cpu", goal_horizon_min=10, goal_horizon_max=5)
+    with pytest.raises(ValueError, match="world-frame metres"):
+        MimicPlayPlannerConfig(device="cpu", normalization_mapping={"STATE": "MEAN_STD"})
+    config = MimicPlayPlannerConfig(device="cpu")
+    config.input_features = {}
+    with pytest.raises(ValueError, match="observation.images.left"):
+        config.validate_features()
+
+
+def test_paper_size_planner_shapes():
+    from lerobot.configs import FeatureType, PolicyFeature
+
+    config = MimicPlayPlannerConfig(device="cpu")
+    config.input_features = {
+        OBS_IMAGE_LEFT: PolicyFeature(FeatureType.VISUAL, (3, 84, 84)),
+        OBS_IMAGE_RIGHT: PolicyFeature(FeatureType.VISUAL, (3, 84, 84)),
+        OBS_EFFECTOR_POSITION: PolicyFeature(FeatureType.STATE, (3,)),
+    }
+    policy = MimicPlayPlannerPolicy(config).eval()
+    images = {k: torch.rand(2, 3, 84, 84) for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT)}
+    with torch.no_grad():
+        feats = policy.planner.encode(images)
+        plan = policy.planner.plan(feats, feats, torch.zeros(2, 3))
+        params = policy.planner.trajectory_distribution(plan)
+    assert feats.shape == (2, 2, 64) and plan.shape == (2, 400)
+    assert params.means.shape == (2, 5, 30) and params.logits.shape == (2, 5)
+    assert torch.all(params.stds >= 1e-4)

@@ -1,0 +1,230 @@
+"""Both stages through LeRobot's own scripts: `lerobot-train` (one process and DDP under
+`accelerate launch`), the `--config_path` recipes, and `push_to_hub` of a stage-2 folder."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    TINY_CONTROLLER,
+    TINY_PLANNER,
+    cli_overrides,
+    human_play_root,
+    observation_from_window,
+    planner_checkpoint,
+    prompts_root,
+    robot_demos_root,
+    tiny_controller_policy,
+    training_batch,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+CHECKPOINT_FILES = {
+    "config.json",
+    "model.safetensors",
+    "train_config.json",
+    "policy_preprocessor.json",
+    "policy_postprocessor.json",
+}
+
+
+def _train_args(dataset_root: Path, output_dir: Path, steps: int = 3) -> list[str]:
+    return [
+        f"--dataset.repo_id=local/{dataset_root.name}",
+        f"--dataset.root={dataset_root}",
+        "--policy.push_to_hub=false",
+        f"--steps={steps}",
+        "--batch_size=2",
+        f"--output_dir={output_dir}",
+        f"--save_freq={steps}",
+        "--env_eval_freq=0",
+        "--log_freq=1",
+        "--policy.device=cpu",
+        "--num_workers=0",
+        "--wandb.enable=false",
+    ]
+
+
+def _run(command: list[str], timeout: int = 240) -> str:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
+    log = result.stdout + result.stderr
+    assert result.returncode == 0, f"{' '.join(command[:3])} failed:\n{log[-4000:]}"
+    return log
+
+
+def _losses(log: str) -> list[float]:
+    return [float(x) for x in re.findall(r"step:\d+ .*? loss:([-\d.e+]+)", log)]
+
+
+def _checkpoint(output_dir: Path) -> Path:
+    folder = output_dir / "checkpoints" / "last" / "pretrained_model"
+    assert CHECKPOINT_FILES <= {p.name for p in folder.iterdir()}, sorted(p.name for p in folder.iterdir())
+    return folder
+
+
+def _planner_args() -> list[str]:
+    return cli_overrides(TINY_PLANNER)
+
+
+def _controller_args() -> list[str]:
+    return cli_overrides(TINY_CONTROLLER)
+
+
+def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_root, robot_demos_root, prompts_root):
+    planner_out = tmp_path / "planner"
+    log = _run(
+        [
+            console_script("lerobot-train"),
+            "--policy.type=mimicplay_planner",
+            f"--policy.kl_robot_dataset_root={robot_demos_root}",
+            *_planner_args(),
+            *_train_args(human_play_root, planner_out),
+        ]
+    )
+    losses = _losses(log)
+    assert len(losses) == 3 and all(math.isfinite(x) for x in losses)
+    assert re.search(r"kl:[1-9\d.]", log) or re.search(r"kl:0\.0*[1-9]", log), "the KL term was not computed"
+    planner_folder = _checkpoint(planner_out)
+    assert json.loads((planner_folder / "config.json").read_text())["type"] == "mimicplay_planner"
+
+    controller_out = tmp_path / "controller"
+    log = _run(
+        [
+            console_script("lerobot-train"),
+            "--policy.type=mimicplay",
+            f"--policy.planner_path={planner_out}",  # the run folder works too: resolved to pretrained_model/
+            f"--policy.prompt_dataset_root={prompts_root}",
+            *_controller_args(),
+            *_train_args(robot_demos_root, controller_out),
+        ]
+    )
+    losses = _losses(log)
+    assert len(losses) == 3 and all(math.isfinite(x) for x in losses)
+    folder = _checkpoint(controller_out)
+    config = json.loads((folder / "config.json").read_text())
+    assert config["type"] == "mimicplay" and config["planner_config"]["type"] == "mimicplay_planner"
+    preprocessor = json.loads((folder / "policy_preprocessor.json").read_text())
+    normalizer = next(s for s in preprocessor["steps"] if s["registry_name"] == "normalizer_processor")
+    assert normalizer["config"]["normalize_observation_keys"] == ["observation.state"]
+
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+
+    policy = MimicPlayPolicy.from_pretrained(folder)
+    batch = training_batch(policy, robot_demos_root, batch_size=1)
+    assert policy.select_action(observation_from_window(batch)).shape == (1, 7)
+
+
+def test_recipes_parse_as_lerobot_train_configs():
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from lerobot_mimicplay.plugin import register
+
+    register()
+    recipes = sorted((REPO / "configs" / "policy").glob("*.json"))
+    names = {p.stem for p in recipes}
+    assert {"planner_paper", "planner_cpu", "controller_paper", "controller_cpu"} <= names
+    assert {"gcbc_paper", "planner_cpu_wo_gmm", "planner_cpu_wo_kl", "planner_cpu_0pct_human"} <= names
+    parsed = {p.stem: draccus.parse(TrainPipelineConfig, str(p), args=[]) for p in recipes}
+    assert parsed["planner_paper"].policy.goal_horizon_max == 600 and parsed["planner_paper"].policy.kl_weight == 1000
+    assert parsed["planner_cpu_wo_gmm"].policy.use_gmm is False
+    assert parsed["planner_cpu_wo_kl"].policy.kl_weight == 0
+    assert parsed["planner_cpu_0pct_human"].dataset.root == "data/robot_demos"
+    assert parsed["gcbc_paper"].policy.use_planner is False
+    paper = parsed["controller_paper"].policy
+    assert (paper.n_layer, paper.n_head, paper.n_embd, paper.context_length, paper.dropout) == (4, 4, 656, 10, 0.1)
+    assert parsed["controller_paper"].batch_size == 16
+
+
+def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):
+    out = tmp_path / "planner_recipe"
+    log = _run(
+        [
+            console_script("lerobot-train"),
+            f"--config_path={REPO / 'configs' / 'policy' / 'planner_cpu.json'}",
+            f"--policy.kl_robot_dataset_root={robot_demos_root}",
+            *_planner_args(),
+            *_train_args(human_play_root, out, steps=2),
+        ]
+    )
+    assert len(_losses(log)) == 2
+    train_config = json.loads((_checkpoint(out) / "train_config.json").read_text())
+    assert train_config["policy"]["kl_weight"] == 1000.0 and train_config["policy"]["goal_horizon_max"] == 6
+
+
+def test_push_to_hub_publishes_a_self_contained_folder(tmp_path, monkeypatch, robot_demos_root, planner_checkpoint):
+    """`--policy.push_to_hub=true --policy.repo_id=...` ends in `push_model_to_hub`; with a (fake) Hub
+    the uploaded folder holds the planner's config and weights."""
+    from types import SimpleNamespace
+
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.train import TrainPipelineConfig
+    from safetensors.torch import load_file
+
+    uploaded = {}
+
+    class FakeHub:
+        def create_repo(self, repo_id, private=None, exist_ok=False):
+            return SimpleNamespace(repo_id=repo_id)
+
+        def upload_folder(self, repo_id, folder_path, **kwargs):
+            for path in Path(folder_path).iterdir():
+                uploaded[path.name] = path.read_bytes()
+            return SimpleNamespace(repo_url=SimpleNamespace(url=f"https://hub.example/{repo_id}"))
+
+    monkeypatch.setattr("lerobot.policies.pretrained.HfApi", FakeHub)
+    monkeypatch.setattr("huggingface_hub.repocard.RepoCard.validate", lambda self, *a, **k: None)  # a Hub call too
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), repo_id="me/mimicplay")
+    cfg = TrainPipelineConfig(dataset=DatasetConfig(repo_id="local/robot_demos", root=str(robot_demos_root)), policy=policy.config)
+    policy.push_model_to_hub(cfg)
+    assert {"config.json", "model.safetensors", "train_config.json", "README.md"} <= set(uploaded)
+    assert json.loads(uploaded["config.json"])["planner_config"]["type"] == "mimicplay_planner"
+    (tmp_path / "model.safetensors").write_bytes(uploaded["model.safetensors"])
+    assert any(k.startswith("planner.") for k in load_file(str(tmp_path / "model.safetensors")))
+
+
+def test_ddp_two_cpu_processes_train_both_stages(tmp_path, console_script, human_play_root, robot_demos_root):
+    """`accelerate launch --multi_gpu --num_processes=2` with `--policy.device=cpu`: two processes
+    (gloo DDP). Note: `accelerate launch --cpu --num_processes=2` starts ONE process unless MPI is
+    configured (accelerate 1.16's simple launcher), so it does not test DDP."""
+    launch = [
+        console_script("accelerate"),
+        "launch",
+        "--multi_gpu",
+        "--num_processes=2",
+        "--num_machines=1",
+        "--mixed_precision=no",
+        "--dynamo_backend=no",
+        console_script("lerobot-train"),
+    ]
+    planner_out = tmp_path / "planner_ddp"
+    log = _run(
+        [*launch, "--policy.type=mimicplay_planner", f"--policy.kl_robot_dataset_root={robot_demos_root}",
+         *_planner_args(), *_train_args(human_play_root, planner_out)],
+        timeout=300,
+    )
+    assert "Effective batch size: 2 x 2 = 4" in log
+    assert len(_losses(log)) == 3 and all(math.isfinite(x) for x in _losses(log))
+    planner_folder = _checkpoint(planner_out)
+
+    controller_out = tmp_path / "controller_ddp"
+    log = _run(
+        [*launch, "--policy.type=mimicplay", f"--policy.planner_path={planner_folder}",
+         *_controller_args(), *_train_args(robot_demos_root, controller_out)],
+        timeout=300,
+    )
+    assert "Effective batch size: 2 x 2 = 4" in log
+    assert len(_losses(log)) == 3 and all(math.isfinite(x) for x in _losses(log))
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+
+    policy = MimicPlayPolicy.from_pretrained(_checkpoint(controller_out))
+    assert policy.planner is not None and not any(p.requires_grad for p in policy.planner.parameters())

@@ -1,0 +1,164 @@
+"""Video prompting at inference: the prompt-progress rule, prompt lookup by task, and the policy
+using the right prompt frame per env and step."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    TINY_CONTROLLER,
+    human_play_root,
+    observation_from_window,
+    planner_checkpoint,
+    prompts_root,
+    robot_demos_root,
+    tiny_controller_policy,
+    training_batch,
+)
+
+from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
+from lerobot_mimicplay.policies.mimicplay.prompting import PromptLibrary, PromptProgress, UnknownTaskError
+
+
+def _line(frames: int = 50) -> torch.Tensor:
+    path = torch.zeros(frames, 3)
+    path[:, 0] = torch.linspace(0.0, 1.0, frames)
+    return path
+
+
+def _progress(**kwargs) -> PromptProgress:
+    path = kwargs.pop("path", _line())
+    valid = kwargs.pop("valid", torch.ones(len(path), dtype=torch.bool))
+    settings = {"goal_gap": 10, "search_window": 6, "max_wait": 2, **kwargs}
+    return PromptProgress(path, valid, **settings)
+
+
+def test_progress_jumps_to_the_nearest_frame_within_the_window():
+    progress = _progress()
+    path = _line()
+    assert progress.next_goal(path[3]) == 3 + 10  # nearest in [0, 6) is frame 3
+    assert progress.progress == 3
+    assert progress.next_goal(path[40]) == 8 + 10  # far ahead: only up to the window's end (3 + 5)
+    assert progress.progress == 8
+
+
+def test_bounded_wait_then_forced_advance():
+    progress = _progress(max_wait=2)
+    start = _line()[0]
+    goals = [progress.next_goal(start) for _ in range(7)]
+    # no progress for 3 steps (> max_wait = 2) -> advance one frame, counter restarts
+    assert goals == [10, 10, 11, 11, 11, 12, 12]
+
+
+def test_invalid_prompt_frames_are_skipped():
+    valid = torch.ones(50, dtype=torch.bool)
+    valid[3] = False
+    progress = _progress(valid=valid)
+    progress.next_goal(_line()[3])
+    assert progress.progress in (2, 4)
+
+
+def test_goal_is_clamped_to_the_last_prompt_frame():
+    progress = _progress(path=_line(12), goal_gap=10, search_window=20)
+    assert progress.next_goal(_line(12)[11]) == 11
+
+
+def test_fixed_rate_mode_is_the_papers_schedule():
+    progress = _progress(mode="fixed_rate", goal_gap=4, path=_line(8))
+    assert [progress.next_goal(torch.zeros(3)) for _ in range(6)] == [4, 5, 6, 7, 7, 7]
+
+
+def test_library_finds_prompts_by_task_and_refuses_unknown_tasks(prompts_root):
+    library = PromptLibrary(prompts_root, None, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], OBS_EFFECTOR_POSITION)
+    assert library.known_tasks() == ["task_1", "task_2", "task_3"]
+    assert library.episode_for("task_2") == 1
+    assert library.episode_for("  TASK_3 ") == 2  # case / whitespace-insensitive fallback
+    with pytest.raises(UnknownTaskError) as error:
+        library.episode_for("task_9")
+    assert "task_9" in str(error.value) and "['task_1', 'task_2', 'task_3']" in str(error.value)
+    path, valid = library.effector_path(1)
+    assert path.shape == (len(library.frame_indices(1)), 3) and valid.all()
+
+
+@pytest.fixture
+def policy(robot_demos_root, planner_checkpoint, prompts_root):
+    torch.manual_seed(0)
+    return tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root)
+    ).eval()
+
+
+def test_each_env_follows_the_prompt_of_its_task_and_replans_every_step(policy, robot_demos_root, prompts_root, monkeypatch):
+    batch = training_batch(policy, robot_demos_root, batch_size=2, seed=0)
+    obs = observation_from_window(batch)
+    obs["task"] = ["task_2", "task_1"]
+    calls = []
+    original_plan = policy.planner.plan
+
+    def spy(current, goal, effector):
+        calls.append(goal.clone())
+        return original_plan(current, goal, effector)
+
+    monkeypatch.setattr(policy.planner, "plan", spy)
+    for _ in range(3):
+        policy.select_action(obs)
+    assert len(calls) == 3  # a fresh plan at every step
+    assert policy.prompt_progress(0).episode == 1 and policy.prompt_progress(1).episode == 0
+
+    library = PromptLibrary(prompts_root, None, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], OBS_EFFECTOR_POSITION)
+    for env, episode in ((0, 1), (1, 0)):
+        goal_frame = policy.prompt_progress(env).history[-1]
+        index = library.frame_indices(episode)[goal_frame : goal_frame + 1]
+        images = {k: library.frames.images(k, index) for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT)}
+        with torch.no_grad():
+            expected = policy.planner.encode(images)[0]
+        torch.testing.assert_close(calls[-1][env], expected, rtol=1e-4, atol=1e-4)
+
+
+def test_reset_clears_the_prompt_state(policy, robot_demos_root):
+    batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
+    obs = observation_from_window(batch)
+    for _ in range(4):
+        policy.select_action(obs)
+    assert policy.prompt_progress(0).steps == 4 and policy._history is not None
+    policy.reset()
+    assert policy.prompt_progress(0) is None and policy._history is None
+    policy.select_action(obs)
+    assert policy.prompt_progress(0).steps == 1
+
+
+def test_unknown_task_and_missing_prompt_dataset_are_clear_errors(policy, robot_demos_root, planner_checkpoint):
+    batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
+    obs = observation_from_window(batch)
+    obs["task"] = ["make coffee"]
+    with pytest.raises(UnknownTaskError, match="Known tasks"):
+        policy.select_action(obs)
+    del obs["task"]
+    with pytest.raises(ValueError, match="task string"):
+        policy.select_action(obs)
+    no_prompts = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint)).eval()
+    with pytest.raises(ValueError, match="prompt_dataset_root"):
+        no_prompts.select_action(observation_from_window(batch))
+
+
+def test_human_video_prompt(robot_demos_root, planner_checkpoint, human_play_root):
+    """A human-play video (no wrist camera, no robot state) works as a prompt."""
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(human_play_root)
+    ).eval()
+    batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
+    action = policy.select_action(observation_from_window(batch))
+    assert action.shape == (1, 7) and torch.all(action.abs() <= 1.0)
+
+
+KITCHEN_READY = importlib.util.find_spec("lerobot_mimicplay.envs.factory") is not None
+
+
+@pytest.mark.skipif(not KITCHEN_READY, reason="the sim kitchen env (issue 3) has not landed: no envs/factory.py")
+def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script):
+    from kitchen_eval import run_prompted_eval  # written once the env exists
+
+    run_prompted_eval(tmp_path, console_script)
