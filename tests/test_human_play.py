@@ -103,3 +103,230 @@ def test_writer_rejects_bad_frames(tmp_path):
     with pytest.raises(ValueError, match="No frames"):
         writer.save_episode()
     writer.close()
+
+
+# ---- simulated human play in the kitchen -------------------------------------------------------------
+
+TINY = dict(minutes=0.08, episode_seconds=2.4, image_size=(48, 48))  # 96 frames, 2 episodes
+
+
+def _positions(root):
+    from lerobot.datasets import LeRobotDataset
+
+    dataset = LeRobotDataset("local/human_play_sim", root=root)
+    return np.stack([dataset[i][OBS_EFFECTOR_POSITION].numpy() for i in range(len(dataset))]), dataset
+
+
+def test_sim_human_play_dataset_has_images_hand_positions_mask_and_calibration(tmp_path):
+    from lerobot_mimicplay.datagen.human_play import HumanPlaySettings, generate_human_play
+
+    root = tmp_path / "play"
+    summary = generate_human_play(root, HumanPlaySettings(**TINY), use_videos=False)
+    assert summary["episodes"] == 2 and summary["frames"] == 96
+    positions, dataset = _positions(root)
+    assert dataset.meta.fps == 20 and dataset.num_episodes == 2
+    item = dataset[10]
+    assert tuple(item[OBS_IMAGE_LEFT].shape) == (3, 48, 48) and tuple(item[OBS_IMAGE_RIGHT].shape) == (3, 48, 48)
+    assert float(item[OBS_EFFECTOR_VALID]) == 1.0 and float(item[OBS_EFFECTOR_CONFIDENCE]) == 1.0
+    # The hand moves (metres, in the kitchen: counter top at z ~ 1.6, wall cabinets up to ~2.6).
+    steps = np.linalg.norm(np.diff(positions[:48], axis=0), axis=1)
+    assert steps.max() > 0.005 and positions[:, 2].min() > 1.5 and positions[:, 2].max() < 2.8
+    meta = json.loads((root / MIMICPLAY_META_FILE).read_text())
+    assert meta["kind"] == DATA_KIND_HUMAN_PLAY and meta["source"] == "sim"
+    assert meta["settings"]["speed_factor"] == 3.0 and meta["settings"]["seed"] == 0
+    calibration = load_calibration(root)
+    assert (calibration.left.width, calibration.left.height) == (48, 48)
+    assert [e["episode_index"] for e in meta["episodes"]] == [0, 1]
+    assert meta["episodes"][0]["activities"][0]["start_frame"] == 0
+
+
+def test_sim_human_play_is_deterministic_resumable_and_refuses_other_settings(tmp_path):
+    from lerobot_mimicplay.datagen.human_play import HumanPlaySettings, generate_human_play
+
+    settings = HumanPlaySettings(**TINY)
+    generate_human_play(tmp_path / "a", settings, use_videos=False)
+
+    class StopInSecondEpisode:
+        def __init__(self, total, initial):
+            self.count = initial
+
+        def update(self, n=1):
+            self.count += n
+            if self.count == 70:
+                raise KeyboardInterrupt
+
+        def close(self):
+            pass
+
+    with pytest.raises(KeyboardInterrupt):
+        generate_human_play(tmp_path / "b", settings, use_videos=False, progress=StopInSecondEpisode)
+    assert json.loads((tmp_path / "b" / MIMICPLAY_META_FILE).read_text())["episodes"][0]["frames"] == 48
+    generate_human_play(tmp_path / "b", settings, use_videos=False)  # resumes at episode 1
+    a, _ = _positions(tmp_path / "a")
+    b, dataset_b = _positions(tmp_path / "b")
+    assert dataset_b.num_episodes == 2
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(DatasetSettingsError, match="seed"):
+        generate_human_play(tmp_path / "b", HumanPlaySettings(**{**TINY, "seed": 1}), use_videos=False)
+    other = generate_human_play(tmp_path / "c", HumanPlaySettings(**{**TINY, "seed": 1}), use_videos=False)
+    assert other["frames"] == 96
+    assert not np.allclose(_positions(tmp_path / "c")[0], a)
+
+
+def test_amount_and_episodes_follow_the_settings():
+    from lerobot_mimicplay.datagen.human_play import HumanPlaySettings
+
+    default = HumanPlaySettings()
+    assert default.total_frames == 10 * 60 * 20 and default.episode_frames == [2400] * 5
+    half = HumanPlaySettings(fraction=0.5)
+    assert half.total_frames == 6000 and half.episode_frames == default.episode_frames[:2] + [1200]
+    with pytest.raises(ValueError, match="fraction"):
+        HumanPlaySettings(fraction=0.0)
+
+
+@pytest.fixture(scope="module")
+def physics_scene():
+    from lerobot_mimicplay.datagen.human_scene import HumanPlayScene
+
+    scene = HumanPlayScene(render=False)
+    yield scene
+    scene.close()
+
+
+def _run_primitive(scene, subgoal, undo=False, factor=3.0, seed=0):
+    from lerobot_mimicplay.datagen.human_motion import HumanSpeeds
+    from lerobot_mimicplay.datagen.human_primitives import Primitive, plan_primitive
+
+    rng = np.random.default_rng(seed)
+    samples = []
+
+    def on_frame(frame):
+        samples.append((frame.holding, frame.grasp_point.copy(), scene.site_pos("kettle")))
+
+    for segment in plan_primitive(scene, Primitive(subgoal, undo), HumanSpeeds(factor=factor), rng):
+        scene.run(segment, on_frame, max_frames=10_000)
+    return samples
+
+
+def test_hand_grasps_through_constraints_and_objects_keep_their_physics(physics_scene):
+    from lerobot_mimicplay.datagen.human_primitives import front_grasp_rot
+    from lerobot_mimicplay.envs.tasks import SUBGOALS
+
+    scene = physics_scene
+    scene.reset(np.random.default_rng(1), front_grasp_rot())
+    for subgoal in ("open_microwave", "turn_on_top_burner", "switch_on_light", "open_slide_cabinet"):
+        assert not SUBGOALS[subgoal].is_done(scene.object_state())
+        _run_primitive(scene, subgoal)
+        assert SUBGOALS[subgoal].is_done(scene.object_state()), subgoal
+    samples = _run_primitive(scene, "move_kettle")
+    state = scene.object_state()
+    assert SUBGOALS["move_kettle"].is_done(state) and state.kettle_up_z > 0.99
+    held = [(grasp, handle) for holding, grasp, handle in samples if holding == "kettle"]
+    assert len(held) > 5  # the weld keeps the handle in the hand while carrying
+    assert max(np.linalg.norm(g - h) for g, h in held) < 0.015
+    assert scene.hand.holding is None
+    # Released: the kettle now rests on the stove under gravity alone.
+    before = np.array(scene.object_state().kettle_pos)
+    _run_primitive(scene, "open_microwave", undo=True)
+    assert not SUBGOALS["open_microwave"].is_done(scene.object_state())
+    assert np.linalg.norm(np.array(scene.object_state().kettle_pos) - before) < 0.005
+
+
+def test_speed_factor_scales_the_motion(physics_scene):
+    from lerobot_mimicplay.datagen.human_primitives import front_grasp_rot
+
+    durations = {}
+    for factor in (1.0, 3.0):
+        physics_scene.reset(np.random.default_rng(2), front_grasp_rot())
+        durations[factor] = len(_run_primitive(physics_scene, "turn_on_bottom_burner", factor=factor))
+    assert 2.3 < durations[1.0] / durations[3.0] < 3.3
+
+
+def test_play_covers_subgoal_orders_no_trained_task_has(physics_scene):
+    from lerobot_mimicplay.datagen.human_play import HumanPlaySettings, episode_rng, play_episode, untrained_transitions
+
+    record = play_episode(physics_scene, HumanPlaySettings(), episode_rng(0, 0), 60 * 20, lambda frame: None)
+    assert len(set(record["subgoal_sequence"])) >= 5
+    assert len(untrained_transitions(record["transitions"])) >= 3
+    kinds = {a["activity"] for a in record["activities"]}
+    assert {"idle", "explore"} & kinds and any(k.startswith("undo_") for k in kinds)
+    achieved = [a["achieved"] for a in record["activities"] if a.get("achieved") is not None]
+    assert np.mean(achieved) > 0.9
+    assert record["activities"][-1]["end_frame"] == 60 * 20
+
+
+def test_the_hand_looks_unlike_the_robot_and_its_marker_is_where_calibration_says():
+    from lerobot_mimicplay.datagen.human_hand import MARKER_RGBA, SKIN_RGBA
+    from lerobot_mimicplay.datagen.human_primitives import front_grasp_rot
+    from lerobot_mimicplay.datagen.human_scene import HumanPlayScene
+    from lerobot_mimicplay.hand_tracking.detectors import ColorMarkerDetector
+
+    assert SKIN_RGBA[0] > SKIN_RGBA[2] + 0.2 and MARKER_RGBA[1] > 0.6  # warm skin, green marker
+    scene = HumanPlayScene(image_size=(120, 160))
+    try:
+        scene.reset(np.random.default_rng(3), front_grasp_rot())
+        calibration = scene.calibration()
+        detector = ColorMarkerDetector()
+        errors = []
+        frames = []
+        _run_primitive(scene, "turn_on_top_burner")  # warm-up: puts the hand in view
+        from lerobot_mimicplay.datagen.human_motion import HumanSpeeds
+        from lerobot_mimicplay.datagen.human_primitives import plan_explore
+
+        for segment in plan_explore(scene, np.random.default_rng(4), HumanSpeeds()):
+            scene.run(segment, frames.append, max_frames=scene.frames + 30)
+        for frame in frames:
+            for name, camera in calibration.cameras.items():
+                detection = detector.detect(frame.images[name])
+                if detection is not None:
+                    errors.append(np.linalg.norm(detection.uv - camera.project(frame.marker_point[None])[0]))
+        assert len(errors) > len(frames)  # seen in most views
+        assert np.median(errors) < 1.0
+    finally:
+        scene.close()
+
+
+def test_parked_robot_hides_none_of_the_objects():
+    """Segmentation renders: object pixels covered by the parked arm, with vs without the robot."""
+    from lerobot_mimicplay.datagen.human_primitives import front_grasp_rot
+    from lerobot_mimicplay.datagen.human_scene import HumanPlayScene  # picks headless GL before mujoco loads
+
+    import mujoco
+
+    objects = ("micro", "kettle", "knob", "light", "slide", "burner")
+
+    def object_mask(scene, camera):
+        renderer = mujoco.Renderer(scene.model, 90, 120)
+        renderer.enable_segmentation_rendering()
+        renderer.update_scene(scene.data, camera=camera)
+        geom_ids = renderer.render()[..., 0]
+        renderer.close()
+        m = scene.model
+
+        def owner(geom):
+            body = m.geom_bodyid[geom]
+            names = []
+            while body > 0:
+                names.append(m.body(body).name.lower())
+                body = m.body_parentid[body]
+            return names
+
+        is_object = np.array([any(k in n for n in owner(g) for k in objects) for g in range(m.ngeom)] + [False])
+        is_robot = np.array([any(n.startswith("panda0_") for n in owner(g)) for g in range(m.ngeom)] + [False])
+        ids = np.where(geom_ids < 0, m.ngeom, geom_ids)
+        return is_object[ids], is_robot[ids]
+
+    covered = total = 0
+    scenes = {mode: HumanPlayScene(render=False, robot=mode) for mode in ("parked", "absent")}
+    try:
+        for scene in scenes.values():
+            scene.reset(np.random.default_rng(0), front_grasp_rot())
+        for camera in ("left", "right"):
+            visible_objects, _ = object_mask(scenes["absent"], camera)
+            _, robot = object_mask(scenes["parked"], camera)
+            covered += int((visible_objects & robot).sum())
+            total += int(visible_objects.sum())
+    finally:
+        for scene in scenes.values():
+            scene.close()
+    assert total > 1000 and covered / total < 0.01
