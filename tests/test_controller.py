@@ -221,3 +221,17 @@ def test_paper_size_controller_shapes(planner_checkpoint):
     assert policy.transformer.block_size == 10 and len(policy.transformer.blocks) == 4
     assert policy.token.out_features == 656 and policy.action_head.num_modes == 5
     assert policy.action_head.min_std == 0.01
+
+
+def test_last_position_shortcut_equals_the_full_transformer():
+    from lerobot_mimicplay.policies.mimicplay.gpt import CausalTransformer
+
+    torch.manual_seed(0)
+    transformer = CausalTransformer(block_size=6, n_layer=3, n_head=2, n_embd=16, dropout=0.1).eval()
+    tokens = torch.randn(3, 6, 16)
+    full = transformer(tokens)
+    torch.testing.assert_close(transformer(tokens, last_only=True)[:, -1], full[:, -1], rtol=1e-5, atol=1e-5)
+    # causality: the first positions do not see later tokens
+    changed = tokens.clone()
+    changed[:, -1] += 1.0
+    torch.testing.assert_close(transformer(changed)[:, :-1], full[:, :-1])

@@ -21,11 +21,15 @@ class CausalSelfAttention(nn.Module):
         self.dropout = dropout
         self.resid_dropout = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor) -> Tensor:
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
+        """`last_only`: return only the last position's output (inference reads nothing else), so
+        its query is the only one computed; the last step may attend to every step, so no mask."""
         b, t, c = x.shape
         q, k, v = self.qkv(x).view(b, t, 3, self.n_head, c // self.n_head).permute(2, 0, 3, 1, 4)
+        if last_only:
+            q, t = q[:, :, -1:], 1
         y = F.scaled_dot_product_attention(
-            q, k, v, is_causal=True, dropout_p=self.dropout if self.training else 0.0
+            q, k, v, is_causal=not last_only, dropout_p=self.dropout if self.training else 0.0
         )
         return self.resid_dropout(self.proj(y.transpose(1, 2).reshape(b, t, c)))
 
@@ -40,8 +44,8 @@ class Block(nn.Module):
             nn.Linear(n_embd, 4 * n_embd), nn.GELU(), nn.Linear(4 * n_embd, n_embd), nn.Dropout(dropout)
         )
 
-    def forward(self, x: Tensor) -> Tensor:
-        x = x + self.attn(self.ln_attn(x))
+    def forward(self, x: Tensor, last_only: bool = False) -> Tensor:
+        x = (x[:, -1:] if last_only else x) + self.attn(self.ln_attn(x), last_only)
         return x + self.mlp(self.ln_mlp(x))
 
 
@@ -65,11 +69,13 @@ class CausalTransformer(nn.Module):
             if module.bias is not None:
                 nn.init.zeros_(module.bias)
 
-    def forward(self, tokens: Tensor) -> Tensor:
+    def forward(self, tokens: Tensor, last_only: bool = False) -> Tensor:
+        """All positions (B, T, n_embd), or with `last_only` the last one (B, 1, n_embd): the final
+        block then skips the queries and MLP of positions nobody reads (same values)."""
         t = tokens.shape[1]
         if t > self.block_size:
             raise ValueError(f"Sequence of {t} steps is longer than the context length {self.block_size}.")
         x = self.drop(tokens + self.position[:, :t])
-        for block in self.blocks:
-            x = block(x)
+        for i, block in enumerate(self.blocks):
+            x = block(x, last_only=last_only and i == len(self.blocks) - 1)
         return self.ln_out(x)

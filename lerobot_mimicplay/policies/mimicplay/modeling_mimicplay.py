@@ -431,7 +431,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
             self._history = deque([token] * cfg.context_length, maxlen=cfg.context_length)
         else:
             self._history.append(token)
-        hidden = self.transformer(torch.stack(list(self._history), dim=1))[:, -1]
+        hidden = self.transformer(torch.stack(list(self._history), dim=1), last_only=True)[:, -1]
         params = self.action_head(self.head(hidden))
         if cfg.action_selection == "sample":
             return mixture_sample(params)

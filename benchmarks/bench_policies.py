@@ -1,0 +1,399 @@
+"""Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
+
+Prints four tables (all numbers measured in this run, on whatever the machine was doing then):
+
+1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
+   84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
+   cameras, 8-d state, 7-d action, `n_action_steps=1` so every call runs the network), side by side
+   in this process, interleaved call by call. Target: MimicPlay p50 <= 25 ms.
+2. Stage-2 training samples/s at batch 16 with the frozen planner's features recomputed
+   (`planner_feature_reuse=none`), reused within a batch (`batch`) and cached across steps
+   (`cache`, warm), through LeRobot's DataLoader and the policy's preprocessor.
+3. Data loading of goal frames and future trajectories: the policy-side reads (common/frames.py)
+   against expressing the trajectory through LeRobot's delta indices.
+4. Peak memory (max RSS of a fresh process) of a training step at batch 16, both stages.
+
+    python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
+    python benchmarks/bench_policies.py --only latency
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the synthetic-dataset helper shared with the tests
+
+logging.disable(logging.WARNING)
+
+IMAGE = 84
+CAMERAS = ("observation.images.left", "observation.images.right", "observation.images.wrist")
+
+
+def _percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(round(q * (len(ordered) - 1))))]
+
+
+def _datasets(root: Path, episodes: int, frames: int, use_videos: bool) -> dict[str, Path]:
+    from policy_data import make_human_play, make_prompts, make_robot_demos
+
+    spec = {"image_size": IMAGE, "episodes": episodes, "frames_per_episode": frames, "use_videos": use_videos}
+    return {
+        "robot": make_robot_demos(root / "robot_demos", **spec),
+        "human": make_human_play(root / "human_play", **spec),
+        "prompts": make_prompts(root / "prompts", **{**spec, "episodes": 3}),
+    }
+
+
+def _paper_planner(human_root: Path, robot_root: Path, folder: Path):
+    from policy_data import tiny_planner_policy  # builds through make_policy; we override to paper size
+
+    from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
+
+    defaults = MimicPlayPlannerConfig(device="cpu")
+    paper = {k: getattr(defaults, k) for k in ("vision_resnet_stages", "spatial_softmax_keypoints", "image_feature_dim",
+                                                "mlp_hidden_dims", "gmm_modes", "trajectory_points")}
+    policy = tiny_planner_policy(human_root, **paper, kl_weight=1000.0, kl_robot_dataset_root=str(robot_root),
+                                 goal_horizon_min=20, goal_horizon_max=60)
+    policy.save_pretrained(folder)
+    return policy
+
+
+def _paper_controller(robot_root: Path, planner_folder: Path, prompts_root: Path, **overrides):
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig
+
+    meta = LeRobotDatasetMetadata("local/robot_demos", root=robot_root)
+    config = MimicPlayConfig(
+        device="cpu", planner_path=str(planner_folder), prompt_dataset_root=str(prompts_root),
+        goal_horizon_min=20, goal_horizon_max=60, prompt_goal_gap=20, **overrides,
+    )
+    return make_policy(config, ds_meta=meta)
+
+
+def _act_policy():
+    from lerobot.configs import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+
+    config = ACTConfig(device="cpu", n_action_steps=1, pretrained_backbone_weights=None)
+    config.input_features = {k: PolicyFeature(FeatureType.VISUAL, (3, IMAGE, IMAGE)) for k in CAMERAS}
+    config.input_features["observation.state"] = PolicyFeature(FeatureType.STATE, (8,))
+    config.output_features = {"action": PolicyFeature(FeatureType.ACTION, (7,))}
+    return ACTPolicy(config).eval()
+
+
+# ----------------------------------------------------------------------------------- 1. latency
+def bench_latency(data: dict[str, Path], work: Path, calls: int) -> dict:
+    planner_folder = work / "planner_paper"
+    _paper_planner(data["human"], data["robot"], planner_folder)
+    mimicplay = _paper_controller(data["robot"], planner_folder, data["prompts"]).eval()
+    unfused = _paper_controller(data["robot"], planner_folder, data["prompts"], use_fused_encoders_at_inference=False)
+    unfused.load_state_dict(mimicplay.state_dict())
+    unfused.eval()
+    act = _act_policy()
+
+    g = torch.Generator().manual_seed(0)
+    obs = {k: torch.rand(1, 3, IMAGE, IMAGE, generator=g) for k in CAMERAS}
+    obs["observation.state"] = torch.rand(1, 8, generator=g) * 2 - 1
+    obs["observation.effector_position"] = torch.tensor([[0.4, 0.0, 1.0]])
+    obs["task"] = ["task_1"]
+    act_obs = {k: v for k, v in obs.items() if k != "task" and k != "observation.effector_position"}
+
+    with torch.inference_mode():
+        first = time.perf_counter()
+        mimicplay.select_action(obs)  # builds the prompt's feature bank and the fused encoders
+        first_call_s = time.perf_counter() - first
+        unfused.select_action(obs)
+        for _ in range(5):
+            act.select_action(act_obs)
+            mimicplay.select_action(obs)
+            unfused.select_action(obs)
+        times = {"mimicplay": [], "mimicplay (unfused encoders)": [], "act": []}
+        for _ in range(calls):
+            for name, policy, batch in (("mimicplay", mimicplay, obs), ("act", act, act_obs),
+                                        ("mimicplay (unfused encoders)", unfused, obs)):
+                start = time.perf_counter()
+                policy.select_action(batch)
+                times[name].append((time.perf_counter() - start) * 1000)
+    result = {name: {"p50_ms": statistics.median(t), "p90_ms": _percentile(t, 0.9), "n": len(t)} for name, t in times.items()}
+    result["ratio_act_over_mimicplay_p50"] = result["act"]["p50_ms"] / result["mimicplay"]["p50_ms"]
+    result["first_call_s"] = first_call_s
+    result["params_M"] = {
+        "mimicplay": sum(p.numel() for p in mimicplay.parameters()) / 1e6,
+        "act": sum(p.numel() for p in act.parameters()) / 1e6,
+    }
+    return result
+
+
+# ------------------------------------------------------------------------------ 2. training speed
+def _loader(policy, root: Path, batch_size: int, seed: int):
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+
+    probe = LeRobotDataset("local/robot_demos", root=root)
+    delta = resolve_delta_timestamps(policy.config, probe.meta)
+    dataset = LeRobotDataset("local/robot_demos", root=root, delta_timestamps=delta, return_uint8=True)
+    return dataset, torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=True, drop_last=True, generator=torch.Generator().manual_seed(seed)
+    )
+
+
+def _to_float(batch: dict, dataset) -> dict:
+    for key in dataset.meta.camera_keys:
+        if key in batch and batch[key].dtype == torch.uint8:
+            batch[key] = batch[key].float() / 255.0
+    return batch
+
+
+def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    from lerobot.policies.factory import make_pre_post_processors
+
+    planner_folder = work / "planner_paper"
+    if not planner_folder.exists():
+        _paper_planner(data["human"], data["robot"], planner_folder)
+    results = {}
+    policies = {}
+    for reuse in ("none", "batch", "cache"):
+        torch.manual_seed(0)
+        policies[reuse] = _paper_controller(data["robot"], planner_folder, data["prompts"], planner_feature_reuse=reuse)
+    dataset, _ = _loader(policies["cache"], data["robot"], batch_size, 0)
+    pre, _ = make_pre_post_processors(policies["cache"].config, dataset_stats=dataset.meta.stats)
+
+    # Warm the cache with one pass over the dataset (what the first epoch of training does).
+    warm_start = time.perf_counter()
+    _, warm_loader = _loader(policies["cache"], data["robot"], batch_size, 1)
+    cache_policy = policies["cache"]
+    frames = cache_policy._training_frames()
+    with torch.no_grad():
+        for batch in warm_loader:
+            batch = pre(_to_float(batch, dataset))
+            index = batch["index"].reshape(-1).long().cpu()
+            start, end = frames.episode_bounds(batch["episode_index"])
+            t = cache_policy.config.context_length
+            window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+            goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
+            cache_policy._window_features(batch, frames, window, goal)
+    warm_s = time.perf_counter() - warm_start
+    cache = next(iter(cache_policy._caches.values()))
+    results["cache_warmup"] = {"seconds": warm_s, "frames_cached": int(cache.filled.sum()), "frames": frames.num_frames}
+
+    optimizers = {k: torch.optim.AdamW(p.get_optim_params(), lr=1e-4) for k, p in policies.items()}
+    timings = {k: {"step_s": [], "data_s": [], "encoded": []} for k in policies}
+    _, loader = _loader(policies["cache"], data["robot"], batch_size, 2)
+    iterator = iter(loader)
+    for step in range(steps + 1):  # the first round is warm-up, not counted
+        for reuse, policy in policies.items():
+            t0 = time.perf_counter()
+            try:
+                batch = next(iterator)
+            except StopIteration:
+                iterator = iter(loader)
+                batch = next(iterator)
+            batch = pre(_to_float(batch, dataset))
+            t1 = time.perf_counter()
+            policy.train()
+            loss, info = policy(batch)
+            optimizers[reuse].zero_grad()
+            loss.backward()
+            optimizers[reuse].step()
+            t2 = time.perf_counter()
+            if step > 0:
+                timings[reuse]["data_s"].append(t1 - t0)
+                timings[reuse]["step_s"].append(t2 - t0)
+                timings[reuse]["encoded"].append(info["planner_frames_encoded"])
+    for reuse, t in timings.items():
+        step_s = statistics.median(t["step_s"])
+        results[reuse] = {
+            "samples_per_s": batch_size / step_s,
+            "median_step_s": step_s,
+            "median_data_s": statistics.median(t["data_s"]),
+            "planner_frames_encoded_per_step": statistics.mean(t["encoded"]),
+        }
+    results["speedup_cache_vs_none"] = results["cache"]["samples_per_s"] / results["none"]["samples_per_s"]
+    results["speedup_batch_vs_none"] = results["batch"]["samples_per_s"] / results["none"]["samples_per_s"]
+    return results
+
+
+# ------------------------------------------------------------------------------ 3. data loading
+def bench_loading(data: dict[str, Path], samples: int) -> dict:
+    """ms per sample to get (current frames, goal frames, 10-point trajectory) for the planner."""
+    from lerobot.datasets import LeRobotDataset
+
+    from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices
+
+    root = data["human"]
+    keys = ("observation.images.left", "observation.images.right")
+    g = torch.Generator().manual_seed(0)
+
+    current_only = LeRobotDataset("local/human_play", root=root, return_uint8=True)
+    frames = DatasetFrames(root, lowdim_keys=("observation.effector_position", "observation.effector_valid"))
+    n = len(current_only)
+    picks = torch.randint(0, n, (samples,), generator=g).tolist()
+
+    start = time.perf_counter()
+    for i in picks:
+        item = current_only[i]
+        index = item["index"].reshape(1)
+        _, end = frames.episode_bounds(item["episode_index"].reshape(1))
+        goal = sample_goal_indices(index, end, 20, 60)
+        for key in keys:
+            frames.images(key, goal)
+        traj, _ = future_indices(index, end, 10, 1)
+        frames.lowdim("observation.effector_position", traj)
+    ours_ms = (time.perf_counter() - start) * 1000 / samples
+
+    start = time.perf_counter()
+    for i in picks:
+        current_only[i]
+    loader_only_ms = (time.perf_counter() - start) * 1000 / samples
+
+    fps = current_only.meta.fps
+    deltas = [i / fps for i in range(0, 11)]  # trajectory through delta indices: every camera at 11 offsets
+    delta_keys = [k for k in current_only.meta.features if k.startswith("observation.")]
+    naive = LeRobotDataset("local/human_play", root=root, return_uint8=True,
+                           delta_timestamps={k: deltas for k in delta_keys})
+    start = time.perf_counter()
+    for i in picks:
+        naive[i]
+    naive_ms = (time.perf_counter() - start) * 1000 / samples
+    return {
+        "storage": "video" if current_only.meta.video_keys else "image",
+        "lerobot_current_frame_only_ms": loader_only_ms,
+        "ours_current_plus_goal_plus_trajectory_ms": ours_ms,
+        "delta_indices_0_to_10_ms_(trajectory_only_no_goal)": naive_ms,
+    }
+
+
+# ------------------------------------------------------------------------------------ 4. memory
+MEMORY_SNIPPET = r"""
+import json, resource, sys, torch
+sys.path.insert(0, {tests!r}); sys.path.insert(0, {bench!r})
+import bench_policies as b
+from pathlib import Path
+from lerobot.policies.factory import make_pre_post_processors
+data = {{k: Path(v) for k, v in json.loads({data!r}).items()}}
+work = Path({work!r})
+stage = {stage!r}
+if stage == "planner":
+    from policy_data import tiny_planner_policy
+    policy = b._paper_planner(data["human"], data["robot"], work / "planner_mem")
+    root = data["human"]
+else:
+    policy = b._paper_controller(data["robot"], work / "planner_paper", data["prompts"])
+    root = data["robot"]
+from lerobot.datasets import LeRobotDataset
+from lerobot.datasets.factory import resolve_delta_timestamps
+probe = LeRobotDataset("local/x", root=root)
+ds = LeRobotDataset("local/x", root=root, delta_timestamps=resolve_delta_timestamps(policy.config, probe.meta), return_uint8=True)
+pre, _ = make_pre_post_processors(policy.config, dataset_stats=ds.meta.stats)
+loader = torch.utils.data.DataLoader(ds, batch_size=16, shuffle=True, drop_last=True)
+opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+it = iter(loader)
+for _ in range(3):
+    batch = b._to_float(next(it), ds)
+    batch = pre(batch)
+    policy.train()
+    loss, _ = policy(batch)
+    opt.zero_grad(); loss.backward(); opt.step()
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({{"peak_rss_MiB": after / 1024, "rss_before_training_MiB": before / 1024}}))
+"""
+
+
+def bench_memory(data: dict[str, Path], work: Path) -> dict:
+    planner_folder = work / "planner_paper"
+    if not planner_folder.exists():
+        _paper_planner(data["human"], data["robot"], planner_folder)
+    out = {}
+    for stage in ("planner", "controller"):
+        code = MEMORY_SNIPPET.format(
+            tests=str(REPO / "tests"), bench=str(REPO / "benchmarks"),
+            data=json.dumps({k: str(v) for k, v in data.items()}), work=str(work), stage=stage,
+        )
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+        if result.returncode != 0:
+            raise RuntimeError(result.stderr[-3000:])
+        out[stage] = json.loads(result.stdout.strip().splitlines()[-1])
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory"], action="append")
+    parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
+    parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--frames", type=int, default=60, help="frames per robot episode")
+    parser.add_argument("--images", action="store_true", help="store frames as PNG instead of video")
+    parser.add_argument("--json", type=Path, help="also write the results here")
+    args = parser.parse_args()
+    torch.set_num_threads(torch.get_num_threads())
+    parts = args.only or ["latency", "training", "loading", "memory"]
+
+    work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
+    try:
+        data = _datasets(work / "data", args.episodes, args.frames, use_videos=not args.images)
+        results = {"threads": torch.get_num_threads(), "torch": torch.__version__}
+        if "latency" in parts:
+            results["latency"] = bench_latency(data, work, args.calls)
+        if "training" in parts:
+            results["training"] = bench_training(data, work, args.train_steps, args.batch_size)
+        if "loading" in parts:
+            results["loading"] = bench_loading(data, samples=64)
+        if "memory" in parts:
+            results["memory"] = bench_memory(data, work)
+        print(json.dumps(results, indent=2))
+        _print_tables(results)
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _print_tables(r: dict) -> None:
+    print()
+    if "latency" in r:
+        lat = r["latency"]
+        print("select_action latency (batch 1, 84x84, 3 cameras; interleaved in one process)")
+        for name in ("mimicplay", "mimicplay (unfused encoders)", "act"):
+            print(f"  {name:32s} p50 {lat[name]['p50_ms']:6.1f} ms   p90 {lat[name]['p90_ms']:6.1f} ms   n={lat[name]['n']}")
+        print(f"  ACT p50 / MimicPlay p50 = {lat['ratio_act_over_mimicplay_p50']:.2f}   "
+              f"(first MimicPlay call incl. prompt feature bank: {lat['first_call_s']:.2f} s)")
+    if "training" in r:
+        tr = r["training"]
+        print("stage-2 training, batch 16, paper size (median over timed steps)")
+        for reuse in ("none", "batch", "cache"):
+            t = tr[reuse]
+            print(f"  planner_feature_reuse={reuse:6s} {t['samples_per_s']:6.2f} samples/s  step {t['median_step_s']:.2f} s "
+                  f"(data {t['median_data_s']:.2f} s)  planner frames encoded/step {t['planner_frames_encoded_per_step']:.0f}")
+        print(f"  speed-up cache vs none: {tr['speedup_cache_vs_none']:.2f}x   batch vs none: {tr['speedup_batch_vs_none']:.2f}x"
+              f"   (cache warm-up pass: {tr['cache_warmup']['seconds']:.1f} s for {tr['cache_warmup']['frames']} frames)")
+    if "loading" in r:
+        print(f"data loading per sample ({r['loading']['storage']} storage): " + ", ".join(
+            f"{k} {v:.1f}" for k, v in r["loading"].items() if k != "storage"))
+    if "memory" in r:
+        for stage, m in r["memory"].items():
+            print(f"peak RSS, {stage} training at batch 16: {m['peak_rss_MiB']:.0f} MiB "
+                  f"(before the first step: {m['rss_before_training_MiB']:.0f} MiB)")
+
+
+if __name__ == "__main__":
+    main()
