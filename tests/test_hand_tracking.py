@@ -309,3 +309,29 @@ def test_corner_ids_follow_the_board_not_the_image(kind):
     back = np.array([599.0, 399.0]) - turned_uv  # pixel (x, y) of the half-turned image came from (W-1-x, H-1-y)
     np.testing.assert_array_equal(np.sort(turned_ids), np.sort(ids))
     np.testing.assert_allclose(back[np.argsort(turned_ids)], uv[np.argsort(ids)], atol=0.25)
+
+
+def test_partially_hidden_marker_is_dropped_not_trusted():
+    """A marker half hidden in one view shifts its centroid; the size gate drops those frames."""
+    import cv2
+
+    rig = stereo_rig(320, 240)
+    path = helix_path(40)
+    backgrounds = [_background(240, 320, seed) for seed in (0, 1)]
+    covered = range(20, 23)
+    errors = {}
+    for gate in (0.8, None):
+        tracker = StereoHandTracker(rig, ColorMarkerDetector(), fps=20.0, min_size_ratio=gate)
+        for index, point in enumerate(path):
+            left = render_marker(rig.left, point, 0.02, backgrounds[0])
+            right = render_marker(rig.right, point, 0.02, backgrounds[1])
+            if index in covered:  # an object in front of the right half of the ball, right view only
+                u, v = rig.right.project(point[None])[0]
+                cv2.rectangle(right, (int(u), int(v) - 20), (int(u) + 20, int(v) + 20), (90, 90, 90), -1)
+            tracker.observe(left, right)
+        track = tracker.finish()
+        errors[gate] = 1000 * np.linalg.norm(track.positions - path, axis=1)[list(covered)]
+        if gate is not None:
+            assert track.partially_hidden[list(covered)].all() and track.partially_hidden.sum() == len(covered)
+            assert track.interpolated[list(covered)].all()
+    assert errors[0.8].max() < 3.0 and errors[None].max() > 2 * errors[0.8].max()

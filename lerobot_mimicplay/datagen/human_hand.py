@@ -38,7 +38,7 @@ MARKER_RADIUS_M = 0.018
 
 # Grasp point and marker in the hand frame.
 GRASP_OFFSET = np.array([0.035, 0.0, 0.035])
-MARKER_OFFSET = np.array([-0.005, 0.0, -0.022])
+MARKER_OFFSET = np.array([-0.005, 0.0, -0.030])
 
 # What the hand can grasp: object name -> (joint that moves it, site that is grasped).
 GRASPABLE: dict[str, tuple[str, str]] = {

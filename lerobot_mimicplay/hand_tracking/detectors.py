@@ -82,17 +82,17 @@ class ColorMarkerDetector:
             raise ValueError(f"HSV bounds must be 3 values each with low <= high, got {self.hsv_low} .. {self.hsv_high}.")
 
     def _membership(self, hsv: np.ndarray) -> np.ndarray:
-        """Soft membership in [0, 1]: 1 well inside the range, ramping to 0 at its S/V edges.
+        """Soft membership in [0, 1]: 1 well inside the saturation range, ramping to 0 at its lower edge.
 
-        Anti-aliased edge pixels are a mix of marker and background; weighting them by how much
-        marker colour they carry moves the centroid to sub-pixel accuracy.
+        Anti-aliased edge pixels are a mix of marker and background, and carry less of the marker's
+        saturation; weighting them by it moves the centroid to sub-pixel accuracy. Brightness only
+        has to pass its threshold: weighting by it would pull the centroid to the lit side of a ball.
         """
         s = hsv[..., 1].astype(np.float32)
-        v = hsv[..., 2].astype(np.float32)
-        s_low, v_low = float(self.hsv_low[1]), float(self.hsv_low[2])
+        v = hsv[..., 2]
+        s_low = float(self.hsv_low[1])
         ramp_s = np.clip((s - s_low) / max(1.0, 0.5 * (float(self.hsv_high[1]) - s_low)), 0.0, 1.0)
-        ramp_v = np.clip((v - v_low) / max(1.0, 0.5 * (float(self.hsv_high[2]) - v_low)), 0.0, 1.0)
-        return np.minimum(ramp_s, ramp_v)
+        return ramp_s * ((v >= self.hsv_low[2]) & (v <= self.hsv_high[2]))
 
     def detect(self, image_rgb: np.ndarray) -> HandDetection | None:
         import cv2

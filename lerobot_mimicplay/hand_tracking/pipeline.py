@@ -30,6 +30,7 @@ class FrameMeasurement:
     point: np.ndarray  # (3,), NaN unless triangulated
     error_px: float  # max reprojection error of the two views (inf unless triangulated)
     accepted: bool  # detected in both views, in front of both cameras, error <= gate
+    size: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))  # per view: sqrt(area) x depth / f
 
 
 @dataclass
@@ -48,6 +49,7 @@ class HandTrack:
     interpolated: np.ndarray  # (N,) bool
     gate_px: float
     fps: float
+    partially_hidden: np.ndarray | None = None  # (N,) bool: rejected by the marker-size gate
 
     def __len__(self) -> int:
         return len(self.valid)
@@ -62,19 +64,22 @@ class HandTrack:
             "interpolated": int(self.interpolated.sum()),
             "no_hand_in_a_view": int(n - seen.sum()),
             "rejected_by_gates": int((seen & ~self.measured).sum()),
+            "partially_hidden": int(self.partially_hidden.sum()) if self.partially_hidden is not None else 0,
             "valid_fraction": float(self.valid.mean()) if n else 0.0,
         }
 
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, **{name: np.asarray(getattr(self, name)) for name in self.__dataclass_fields__})
+        arrays = {name: np.asarray(getattr(self, name)) for name in self.__dataclass_fields__
+                  if getattr(self, name) is not None}
+        np.savez_compressed(path, **arrays)
         return path
 
     @classmethod
     def load(cls, path: str | Path) -> HandTrack:
         with np.load(path) as data:
-            values = {name: data[name] for name in cls.__dataclass_fields__}
+            values = {name: data[name] for name in cls.__dataclass_fields__ if name in data}
         values["gate_px"] = float(values["gate_px"])
         values["fps"] = float(values["fps"])
         return cls(**values)
@@ -82,13 +87,22 @@ class HandTrack:
 
 @dataclass
 class StereoHandTracker:
-    """Detect the hand in both views, triangulate, gate; accumulate for `finish()`."""
+    """Detect the hand in both views, triangulate, gate; accumulate for `finish()`.
+
+    Size gate (marker detector): a ball marker's image radius times its depth over the focal length
+    is its physical radius, the same in every frame and view. Where an object or the hand itself
+    hides part of the marker in one view, that view's blob shrinks and its centroid moves towards
+    the visible part, which both views' reprojection can still agree with to a few pixels. Frames
+    whose marker size falls below `min_size_ratio` x its median over the sequence are dropped as
+    partially hidden (then interpolated if the gap is short, invalid otherwise).
+    """
 
     calibration: StereoCalibration
     detector: HandDetector
     fps: float
     gate_px: float | None = None
     settings: TrajectorySettings | None = None
+    min_size_ratio: float | None = 0.8  # None disables the size gate
     _measurements: list[FrameMeasurement] = field(default_factory=list, init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -121,7 +135,13 @@ class StereoHandTracker:
         result = triangulate(self.calibration, uv_left[None], uv_right[None])
         error = float(result.max_error_px[0])
         accepted = bool(result.in_front[0] and error <= self.gate_px)
-        return FrameMeasurement(uv_left, uv_right, float(min(left.score, right.score)), result.points[0], error, accepted)
+        size = np.full(2, np.nan)
+        if accepted:
+            for view, (detection, camera) in enumerate(((left, self.calibration.left), (right, self.calibration.right))):
+                depth = float(camera.depth(result.points[0][None])[0])
+                size[view] = np.sqrt(max(detection.area_px, 0.0)) * depth / camera.K[0, 0]
+        return FrameMeasurement(uv_left, uv_right, float(min(left.score, right.score)), result.points[0], error,
+                                accepted, size)
 
     def observe(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> FrameMeasurement:
         measurement = self.measure(left_rgb, right_rgb)
@@ -139,7 +159,17 @@ class StereoHandTracker:
         raw = np.stack([x.point for x in m])
         errors = np.array([x.error_px for x in m])
         accepted = np.array([x.accepted for x in m])
-        processed = process_trajectory(raw, accepted, scores, errors, self.gate_px, self.settings)
+        hidden = self._partially_hidden(np.stack([x.size for x in m]), accepted)
+        processed = process_trajectory(raw, accepted & ~hidden, scores, errors, self.gate_px, self.settings)
         return HandTrack(uv_left, uv_right, scores, raw, errors, processed.measured, processed.positions,
                          processed.valid, processed.confidence, processed.interpolated, float(self.gate_px),
-                         float(self.fps))
+                         float(self.fps), hidden)
+
+    def _partially_hidden(self, sizes: np.ndarray, accepted: np.ndarray) -> np.ndarray:
+        hidden = np.zeros(len(sizes), dtype=bool)
+        if self.min_size_ratio is None or self.detector.name != "marker" or accepted.sum() < 10:
+            return hidden
+        for view in range(2):
+            typical = np.median(sizes[accepted, view])
+            hidden |= accepted & (sizes[:, view] < self.min_size_ratio * typical)
+        return hidden
