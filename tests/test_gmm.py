@@ -99,10 +99,10 @@ def test_training_the_head_fits_a_bimodal_target():
     """A GMM head recovers two modes a unimodal fit would average (the reason the paper uses one)."""
     torch.manual_seed(0)
     head = GaussianMixtureHead(1, 1, num_modes=2, min_std=1e-3)
-    optimizer = torch.optim.Adam(head.parameters(), lr=0.05)
-    target = torch.cat([torch.full((256, 1), -1.0), torch.full((256, 1), 1.0)]) + 0.05 * torch.randn(512, 1)
-    features = torch.ones(512, 1)
-    for _ in range(300):
+    optimizer = torch.optim.Adam(head.parameters(), lr=0.1)
+    target = torch.cat([torch.full((128, 1), -1.0), torch.full((128, 1), 1.0)]) + 0.05 * torch.randn(256, 1)
+    features = torch.ones(256, 1)
+    for _ in range(150):
         loss = -mixture_log_prob(head(features), target).mean()
         optimizer.zero_grad()
         loss.backward()

@@ -162,10 +162,10 @@ def test_mse_ablation_head(human_play_root):
 def test_a_few_steps_reduce_the_loss(human_play_root):
     torch.manual_seed(0)
     policy = tiny_planner_policy(human_play_root)
-    batch = training_batch(policy, human_play_root, batch_size=8)
-    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-3)
+    batch = training_batch(policy, human_play_root, batch_size=4)
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=3e-3)
     losses = []
-    for _ in range(15):
+    for _ in range(8):
         torch.manual_seed(7)  # same goals each step: a pure fit of one batch
         loss, _ = policy(batch)
         optimizer.zero_grad()

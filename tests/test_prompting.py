@@ -154,11 +154,60 @@ def test_human_video_prompt(robot_demos_root, planner_checkpoint, human_play_roo
     assert action.shape == (1, 7) and torch.all(action.abs() <= 1.0)
 
 
-KITCHEN_READY = importlib.util.find_spec("lerobot_mimicplay.envs.factory") is not None
+def _kitchen_ready() -> bool:
+    try:
+        from lerobot_mimicplay.envs.factory import create_kitchen_envs  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
-@pytest.mark.skipif(not KITCHEN_READY, reason="the sim kitchen env (issue 3) has not landed: no envs/factory.py")
-def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script):
-    from kitchen_eval import run_prompted_eval  # written once the env exists
+@pytest.mark.skipif(not _kitchen_ready(), reason="the sim kitchen env (issue 3) has not landed: no envs.factory.create_kitchen_envs")
+def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script, human_play_root):
+    """lerobot-eval drives a (briefly trained) stage-2 policy in the sim kitchen, picking the prompt
+    by the env's task string; a prompt dataset without that task makes it fail loudly."""
+    import json
+    import os
+    import subprocess
 
-    run_prompted_eval(tmp_path, console_script)
+    from policy_data import SyntheticSpec, cli_overrides, make_dataset, tiny_planner_policy
+
+    from lerobot_mimicplay.constants import DATA_KIND_PROMPTS, DATA_KIND_ROBOT_DEMOS
+    from lerobot_mimicplay.envs.tasks import get_task
+
+    task = get_task("task_1")
+    strings = (task.description or task.name,)
+    spec = SyntheticSpec(episodes=2, frames_per_episode=30, tasks=strings)
+    demos = make_dataset(tmp_path / "demos", DATA_KIND_ROBOT_DEMOS, spec)
+    prompts = make_dataset(tmp_path / "prompts", DATA_KIND_PROMPTS, spec)
+    wrong_prompts = make_dataset(tmp_path / "wrong_prompts", DATA_KIND_PROMPTS, SyntheticSpec(episodes=1))
+    torch.manual_seed(0)
+    planner = tmp_path / "planner"
+    tiny_planner_policy(human_play_root).save_pretrained(planner)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    train = subprocess.run(
+        [console_script("lerobot-train"), "--policy.type=mimicplay", f"--policy.planner_path={planner}",
+         f"--policy.prompt_dataset_root={prompts}", *cli_overrides(TINY_CONTROLLER),
+         "--dataset.repo_id=local/demos", f"--dataset.root={demos}", "--policy.push_to_hub=false", "--steps=2",
+         "--batch_size=2", f"--output_dir={tmp_path / 'train'}", "--save_freq=2", "--env_eval_freq=0",
+         "--policy.device=cpu", "--num_workers=0", "--wandb.enable=false"],
+        capture_output=True, text=True, env=env, timeout=300,
+    )
+    assert train.returncode == 0, train.stderr[-3000:]
+    checkpoint = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
+
+    def evaluate(prompt_root, out):
+        return subprocess.run(
+            [console_script("lerobot-eval"), f"--policy.path={checkpoint}", f"--policy.prompt_dataset_root={prompt_root}",
+             "--env.type=mimicplay_kitchen", "--env.task=task_1", "--env.episode_length=8",
+             "--env.observation_height=32", "--env.observation_width=32", "--eval.n_episodes=1",
+             "--eval.batch_size=1", "--policy.device=cpu", f"--output_dir={out}"],
+            capture_output=True, text=True, env=env, timeout=300,
+        )
+
+    ok = evaluate(prompts, tmp_path / "eval")
+    assert ok.returncode == 0, ok.stderr[-3000:]
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert "overall" in info
+    wrong = evaluate(wrong_prompts, tmp_path / "eval_wrong")
+    assert wrong.returncode != 0 and "Known tasks" in (wrong.stdout + wrong.stderr)
