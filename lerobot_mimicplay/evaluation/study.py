@@ -1,0 +1,211 @@
+"""The kitchen study (docs/benchmark.md) as data: datasets, methods, and the commands of one cell.
+
+A cell is (method, training seed). Its steps are real commands a user could type
+(`mimicplay-generate`, `lerobot-train --config_path=...`, `lerobot-eval`), so the study exercises
+exactly what users run. Each step has a marker file written only after it succeeded; a rerun skips
+finished steps and resumes interrupted training with `lerobot-train --resume=true`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+TRAINED_TASKS = ("task_1", "task_2", "task_3")
+UNSEEN_TASKS = ("unseen_easy", "unseen_medium", "unseen_hard")
+ALL_TASKS = TRAINED_TASKS + UNSEEN_TASKS
+EVAL_SEED_BASE = 100_000  # training demos use seeds below this (docs/benchmark.md)
+
+
+def script(name: str) -> str:
+    """A console script of this environment (beside the running interpreter)."""
+    path = Path(sys.executable).parent / name
+    return str(path) if path.exists() else name
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    work_dir: Path
+    recipe: str = "cpu"  # configs/policy/*_{recipe}.json
+    demos_per_task: int = 20
+    human_play_minutes: float = 10.0
+    eval_episodes: int = 20
+    image_size: int = 84
+    configs_dir: Path = Path("configs/policy")
+
+    def data(self, name: str) -> Path:
+        return self.work_dir / "data" / name
+
+
+PLANNER = "planner_{recipe}"
+CONTROLLER = "controller_{recipe}"
+GCBC = "gcbc_{recipe}"
+PROMPTED = (CONTROLLER, GCBC)  # controllers that take their goals from a prompt video
+
+
+@dataclass(frozen=True)
+class Method:
+    """One row of the results table."""
+
+    key: str
+    controller_config: str  # file stem in configs/policy/, with "{recipe}" filled in
+    planner_config: str | None = None  # None: no planner (GC-BC, ACT, Diffusion)
+    planner_data: str = "human_play"  # human_play | human_play_50 | robot_demos_fair
+    robot_data: str = "robot_demos"  # robot_demos | robot_demos_fair
+    prompt_source: str = "robot"
+    evaluates: str | None = None  # evaluate another method's trained controller (prompt variants)
+    extra_controller_args: tuple[str, ...] = field(default_factory=tuple)
+
+
+METHODS: dict[str, Method] = {
+    m.key: m
+    for m in (
+        Method("mimicplay", CONTROLLER, PLANNER),
+        Method("mimicplay_0_human", CONTROLLER, "planner_{recipe}_0pct_human", "robot_demos_fair", "robot_demos_fair"),
+        Method("mimicplay_50_human", CONTROLLER, PLANNER, "human_play_50"),
+        Method("mimicplay_no_kl", CONTROLLER, "planner_{recipe}_wo_kl"),
+        Method("mimicplay_no_gmm", CONTROLLER, "planner_{recipe}_wo_gmm"),
+        Method("gcbc_trans", GCBC, robot_data="robot_demos_fair"),
+        Method("act", "act_{recipe}", robot_data="robot_demos_fair"),
+        Method("diffusion", "diffusion_{recipe}", robot_data="robot_demos_fair"),
+        Method("mimicplay_human_prompt", CONTROLLER, PLANNER, prompt_source="human", evaluates="mimicplay"),
+    )
+}
+
+
+def parse_methods(text: str) -> list[Method]:
+    names = list(METHODS) if text == "all" else [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown:
+        raise ValueError(f"Unknown method(s) {unknown}; known: {', '.join(METHODS)}")
+    return [METHODS[n] for n in names]
+
+
+def fair_extra_demos_per_task(human_play_seconds: float, mean_demo_seconds: float, n_tasks: int = 3) -> int:
+    """Extra robot demos per task equal in collection time to the human play a method does not use."""
+    if mean_demo_seconds <= 0:
+        raise ValueError("mean robot-demo duration must be positive")
+    return math.ceil(human_play_seconds / mean_demo_seconds / n_tasks)
+
+
+@dataclass
+class Step:
+    """One command of a cell, done when `marker` exists."""
+
+    name: str
+    command: list[str]
+    marker: Path
+    output_dir: Path | None = None  # lerobot-train output (for --resume)
+
+
+def config_path(settings: StudySettings, name: str) -> Path:
+    path = settings.configs_dir / f"{name.format(recipe=settings.recipe)}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"No recipe '{settings.recipe}' for {name}: {path} is missing.")
+    return path
+
+
+def run_dir(settings: StudySettings, method: Method, seed: int) -> Path:
+    return settings.work_dir / "runs" / f"{method.evaluates or method.key}" / f"seed_{seed}"
+
+
+def trained_model(output_dir: Path) -> Path:
+    return output_dir / "checkpoints" / "last" / "pretrained_model"
+
+
+def train_step(settings: StudySettings, name: str, config: str, dataset: str, output_dir: Path, seed: int, extra: list[str]) -> Step:
+    command = [
+        script("lerobot-train"), f"--config_path={config_path(settings, config)}",
+        f"--dataset.repo_id=local/{dataset}", f"--dataset.root={settings.data(dataset)}",
+        f"--output_dir={output_dir}", f"--seed={seed}", "--policy.push_to_hub=false", *extra,
+    ]
+    return Step(name, command, output_dir / "STUDY_DONE", output_dir)
+
+
+def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]:
+    """Train (planner, controller) unless the method evaluates another's, then evaluate all tasks."""
+    base = run_dir(settings, method, seed)
+    steps: list[Step] = []
+    controller_dir = base / "controller"
+    if method.evaluates is None:
+        controller_args: list[str] = list(method.extra_controller_args)
+        if method.planner_config is not None:
+            planner_dir = base / "planner"
+            planner_args = [f"--policy.kl_robot_dataset_root={settings.data(method.robot_data)}"]
+            steps.append(train_step(settings, "planner", method.planner_config, method.planner_data, planner_dir, seed, planner_args))
+            controller_args.append(f"--policy.planner_path={trained_model(planner_dir)}")
+        if method.controller_config in PROMPTED:
+            controller_args.append(f"--policy.prompt_dataset_root={settings.data('prompts') / 'robot'}")
+        steps.append(train_step(settings, "controller", method.controller_config, method.robot_data, controller_dir, seed, controller_args))
+    eval_dir = settings.work_dir / "eval" / method.key / f"seed_{seed}"
+    eval_command = [
+        script("lerobot-eval"), f"--policy.path={trained_model(controller_dir)}",
+        "--env.type=mimicplay_kitchen", f"--env.task={','.join(ALL_TASKS)}",
+        f"--env.observation_height={settings.image_size}", f"--env.observation_width={settings.image_size}",
+        f"--env.episode_log_dir={eval_dir / 'episodes'}",
+        f"--eval.n_episodes={settings.eval_episodes}", "--eval.batch_size=1",
+        f"--seed={EVAL_SEED_BASE + 1000 * seed}", f"--output_dir={eval_dir}",
+    ]
+    if method.controller_config in PROMPTED:
+        eval_command.append(f"--policy.prompt_dataset_root={settings.data('prompts') / method.prompt_source}")
+    steps.append(Step("eval", eval_command, eval_dir / "STUDY_DONE"))
+    return steps
+
+
+def data_steps(settings: StudySettings, extra_demos_per_task: int | None) -> list[Step]:
+    """Shared datasets. The fair robot dataset needs the extra count, known once the others exist."""
+    generate = script("mimicplay-generate")
+    tasks = ",".join(TRAINED_TASKS)
+    size = ["--image-size", str(settings.image_size)]
+    steps = [
+        Step("robot demos", [generate, "robot-demos", "--root", str(settings.data("robot_demos")), "--tasks", tasks,
+                             "--episodes-per-task", str(settings.demos_per_task), "--seed", "0", *size],
+             settings.data("robot_demos") / "STUDY_DONE"),
+        Step("human play", [generate, "human-play", "--root", str(settings.data("human_play")),
+                            "--minutes", str(settings.human_play_minutes), "--seed", "0", *size],
+             settings.data("human_play") / "STUDY_DONE"),
+        Step("human play 50%", [generate, "human-play", "--root", str(settings.data("human_play_50")),
+                                "--minutes", str(settings.human_play_minutes / 2), "--seed", "0", *size],
+             settings.data("human_play_50") / "STUDY_DONE"),
+        Step("prompts", [generate, "prompts", "--root", str(settings.data("prompts")), "--tasks", ",".join(ALL_TASKS),
+                         "--seed", str(EVAL_SEED_BASE // 2), *size],
+             settings.data("prompts") / "STUDY_DONE"),
+    ]
+    if extra_demos_per_task is not None:
+        steps.append(
+            Step("robot demos + fair extra", [generate, "robot-demos", "--root", str(settings.data("robot_demos_fair")),
+                                              "--tasks", tasks, "--episodes-per-task",
+                                              str(settings.demos_per_task + extra_demos_per_task), "--seed", "0", *size],
+                 settings.data("robot_demos_fair") / "STUDY_DONE")
+        )
+    return steps
+
+
+def dataset_seconds(root: Path) -> tuple[float, int]:
+    """(total duration in seconds, number of episodes) from a LeRobotDataset's meta/info.json."""
+    import json
+
+    info = json.loads((root / "meta" / "info.json").read_text())
+    return info["total_frames"] / info["fps"], info["total_episodes"]
+
+
+def read_episode_outcomes(log_dir: Path) -> dict[str, list[dict[str, bool]]]:
+    """Per task, the paper's two metrics for every evaluated episode, from the env's episode log."""
+    import json
+
+    from lerobot_mimicplay.evaluation.results import episode_outcome
+
+    outcomes: dict[str, list[dict[str, bool]]] = {}
+    files = sorted(log_dir.glob("*.jsonl"))
+    if not files:
+        raise FileNotFoundError(f"No episode log in {log_dir}: was lerobot-eval run with --env.episode_log_dir?")
+    for file in files:
+        for line in file.read_text().splitlines():
+            if line.strip():
+                record = json.loads(line)
+                outcomes.setdefault(record["task"], []).append(
+                    episode_outcome(record["num_completed_subgoals"], record["num_subgoals"])
+                )
+    return outcomes

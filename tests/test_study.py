@@ -1,0 +1,85 @@
+"""The study runner's plan: every method has its recipes, cells are real commands, outcomes parse."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from lerobot_mimicplay.evaluation import study
+from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("recipe", ["cpu", "paper"])
+def test_every_method_has_its_recipe_files(recipe, tmp_path):
+    settings = study.StudySettings(work_dir=tmp_path, recipe=recipe, configs_dir=REPO / "configs" / "policy")
+    missing = []
+    for method in study.METHODS.values():
+        for name in (method.planner_config, method.controller_config):
+            if name is not None and not (settings.configs_dir / f"{name.format(recipe=recipe)}.json").exists():
+                missing.append(name.format(recipe=recipe))
+    assert missing == []
+
+
+def test_cells_chain_planner_controller_eval(tmp_path):
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=1)
+    assert [s.name for s in steps] == ["planner", "controller", "eval"]
+    planner, controller, evaluation = (" ".join(s.command) for s in steps)
+    assert "--policy.kl_robot_dataset_root=" in planner and "--seed=1" in planner
+    assert f"--policy.planner_path={study.trained_model(steps[0].output_dir)}" in controller
+    assert "--env.task=task_1,task_2,task_3,unseen_easy,unseen_medium,unseen_hard" in evaluation
+    assert "--env.episode_log_dir=" in evaluation and "prompts/robot" in evaluation
+
+    human = study.cell_steps(settings, study.METHODS["mimicplay_human_prompt"], seed=1)
+    assert [s.name for s in human] == ["eval"]  # evaluates mimicplay's controller, trains nothing
+    assert "prompts/human" in " ".join(human[0].command)
+    assert str(study.run_dir(settings, study.METHODS["mimicplay"], 1)) in " ".join(human[0].command)
+
+    act = study.cell_steps(settings, study.METHODS["act"], seed=0)
+    assert [s.name for s in act] == ["controller", "eval"]
+    assert "robot_demos_fair" in " ".join(act[0].command)
+
+
+def test_parse_methods_rejects_unknown():
+    assert [m.key for m in study.parse_methods("act,mimicplay")] == ["act", "mimicplay"]
+    with pytest.raises(ValueError, match="known: mimicplay"):
+        study.parse_methods("mimicplay,bc_rnn")
+
+
+def test_fair_extra_demos():
+    # 10 min of play, 20 s demos, 3 tasks: 600 / 20 / 3 = 10 extra demos per task.
+    assert study.fair_extra_demos_per_task(600.0, 20.0, 3) == 10
+    assert study.fair_extra_demos_per_task(601.0, 20.0, 3) == 11
+
+
+def test_episode_log_parsing(tmp_path):
+    records = [
+        {"task": "task_1", "num_completed_subgoals": 4, "num_subgoals": 4},
+        {"task": "task_1", "num_completed_subgoals": 1, "num_subgoals": 4},
+        {"task": "unseen_hard", "num_completed_subgoals": 0, "num_subgoals": 4},
+    ]
+    (tmp_path / "env_0.jsonl").write_text("\n".join(json.dumps(r) for r in records) + "\n")
+    outcomes = study.read_episode_outcomes(tmp_path)
+    assert [o[LONG_HORIZON] for o in outcomes["task_1"]] == [True, False]
+    assert [o[SUBGOAL] for o in outcomes["task_1"]] == [True, True]
+    assert outcomes["unseen_hard"] == [{SUBGOAL: False, LONG_HORIZON: False}]
+    with pytest.raises(FileNotFoundError, match="episode_log_dir"):
+        study.read_episode_outcomes(tmp_path / "missing")
+
+
+def test_dry_run_prints_the_commands(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "mimicplay", "--seeds", "0",
+         "--work-dir", str(tmp_path), "--dry-run"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.splitlines()
+    assert any("mimicplay-generate robot-demos" in line for line in lines)
+    assert any("lerobot-eval" in line for line in lines)
