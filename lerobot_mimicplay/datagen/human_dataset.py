@@ -1,10 +1,11 @@
-"""One writer for every human-play LeRobotDataset (sim hand, tracked video, converted recordings).
+"""One writer for every human-play LeRobotDataset (sim hand, tracked video, converted recordings),
+and, through its base class, for the prompt datasets.
 
 What it guarantees, so that each producer does not have to:
 
-- the schema of `human_schema.human_play_features` and `meta/mimicplay.json` with kind
-  `human_play`, the calibration *at the stored image size* (K rescaled when images are resized),
-  the producer's settings and one record per episode;
+- the schema of `human_schema.human_play_features` (or the features given) and `meta/mimicplay.json`
+  with its kind (`human_play`, `prompts`), the calibration *at the stored image size* (K rescaled
+  when images are resized), the producer's settings and one record per episode;
 - no silent overwrite: an existing dataset is only appended to when its settings, calibration and
   image size equal the requested ones; a non-empty folder that is not a dataset is refused;
 - durability: each saved episode is finalised on disk at once (LeRobot keeps parquet writers open
@@ -66,14 +67,20 @@ def settings_differences(stored: dict[str, Any], requested: dict[str, Any]) -> l
             for key in keys if stored.get(key) != requested.get(key)]
 
 
-class HumanPlayDatasetWriter:
-    """Create or resume a human-play dataset and append uncut play episodes to it."""
+class ContractDatasetWriter:
+    """Create or resume a dataset of the data contract (`kind`, `features`) and append episodes.
+
+    The guarantees of the module docstring, for any feature set; `HumanPlayDatasetWriter` adds the
+    human-play frame layout, `prompts.py` uses it for robot prompts too.
+    """
 
     def __init__(self, root: str | Path, *, repo_id: str, fps: int, image_size: tuple[int, int],
                  calibration: StereoCalibration, source: str, settings: dict[str, Any],
-                 use_videos: bool = True, robot_type: str | None = None) -> None:
+                 use_videos: bool = True, robot_type: str | None = None, kind: str = DATA_KIND_HUMAN_PLAY,
+                 features: dict[str, dict] | None = None, extra_meta: dict[str, Any] | None = None) -> None:
         from lerobot.datasets import LeRobotDataset
 
+        self.kind = kind
         self.root = Path(root).expanduser()
         self.repo_id = repo_id
         self.fps = int(fps)
@@ -83,12 +90,12 @@ class HumanPlayDatasetWriter:
         self.settings = _jsonable(settings)
         self.use_videos = use_videos
         self._robot_type = robot_type
-        self._features = human_play_features(self.height, self.width, use_videos)
+        self._features = features if features is not None else human_play_features(self.height, self.width, use_videos)
         self._dataset: LeRobotDataset | None = None
         self._frames_in_episode = 0
 
         existing = read_mimicplay_meta(self.root)
-        if self._is_empty_human_play(existing):
+        if self._is_empty_dataset(existing):
             # A dataset we created but never saved an episode into (a run that failed early) holds
             # nothing; starting it afresh loses nothing and lets the next run choose its settings.
             shutil.rmtree(self.root)
@@ -109,11 +116,10 @@ class HumanPlayDatasetWriter:
             )
             self.meta = {
                 "version": META_VERSION,
-                "kind": DATA_KIND_HUMAN_PLAY,
+                "kind": kind,
                 "source": source,
                 "fps": self.fps,
-                "task": HUMAN_PLAY_TASK,
-                "confidence_key": OBS_EFFECTOR_CONFIDENCE,
+                **_jsonable(extra_meta or {}),
                 "calibration": self.calibration.to_dict(),
                 "settings": self.settings,
                 "episodes": [],
@@ -121,10 +127,10 @@ class HumanPlayDatasetWriter:
             write_mimicplay_meta(self.root, self.meta)
 
     # ---- opening ---------------------------------------------------------------------------------
-    def _is_empty_human_play(self, existing: dict[str, Any] | None) -> bool:
+    def _is_empty_dataset(self, existing: dict[str, Any] | None) -> bool:
         from lerobot.datasets import LeRobotDatasetMetadata
 
-        if existing is None or existing.get("kind") != DATA_KIND_HUMAN_PLAY or existing.get("episodes"):
+        if existing is None or existing.get("kind") != self.kind or existing.get("episodes"):
             return False
         if not (self.root / "meta" / "info.json").is_file():
             return False
@@ -138,9 +144,9 @@ class HumanPlayDatasetWriter:
         where = f"'{self.root}'"
         fix = "Pass another --root for a new dataset, or delete the folder to start over."
         if existing is None:
-            raise DatasetSettingsError(f"{where} is a LeRobotDataset without {MIMICPLAY_META_FILE}; not a human-play dataset. {fix}")
-        if existing.get("kind") != DATA_KIND_HUMAN_PLAY:
-            raise DatasetSettingsError(f"{where} holds '{existing.get('kind')}' data, not human play. {fix}")
+            raise DatasetSettingsError(f"{where} is a LeRobotDataset without {MIMICPLAY_META_FILE}; not a '{self.kind}' dataset. {fix}")
+        if existing.get("kind") != self.kind:
+            raise DatasetSettingsError(f"{where} holds '{existing.get('kind')}' data, not '{self.kind}'. {fix}")
         problems = settings_differences(existing.get("settings", {}), self.settings)
         if existing.get("source") != self.source:
             problems.append(f"source: dataset has {existing.get('source')!r}, this run {self.source!r}")
@@ -198,21 +204,14 @@ class HumanPlayDatasetWriter:
             image = cv2.resize(image, (self.width, self.height), interpolation=cv2.INTER_AREA)
         return image
 
-    def add_frame(self, left: np.ndarray, right: np.ndarray, position: np.ndarray, valid: bool,
-                  confidence: float) -> None:
-        """One frame: images at any size (resized to the dataset's), hand point (m, world), mask, confidence."""
+    def add_raw_frame(self, frame: dict[str, Any]) -> None:
+        """One frame as LeRobot's `add_frame` takes it (all features + "task"); images are resized."""
         self._ensure_open()
-        position = np.asarray(position, dtype=np.float32).reshape(3)
-        if not np.isfinite(position).all():
-            raise ValueError("Hand position must be finite; give invalid frames a held position and valid=False.")
-        self._dataset.add_frame({
-            OBS_IMAGE_LEFT: self._image(left, "left"),
-            OBS_IMAGE_RIGHT: self._image(right, "right"),
-            OBS_EFFECTOR_POSITION: position,
-            OBS_EFFECTOR_VALID: np.array([1.0 if valid else 0.0], dtype=np.float32),
-            OBS_EFFECTOR_CONFIDENCE: np.array([float(np.clip(confidence, 0.0, 1.0))], dtype=np.float32),
-            "task": HUMAN_PLAY_TASK,
-        })
+        frame = dict(frame)
+        for key, spec in self._features.items():
+            if spec["dtype"] in ("image", "video") and key in frame:
+                frame[key] = self._image(frame[key], key)
+        self._dataset.add_frame(frame)
         self._frames_in_episode += 1
 
     def save_episode(self, record: dict[str, Any] | None = None) -> int:
@@ -246,8 +245,42 @@ class HumanPlayDatasetWriter:
             self._dataset.finalize()
             self._dataset = None
 
-    def __enter__(self) -> HumanPlayDatasetWriter:
+    def __enter__(self) -> ContractDatasetWriter:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class HumanPlayDatasetWriter(ContractDatasetWriter):
+    """Create or resume a human-play dataset and append uncut play episodes to it."""
+
+    def __init__(self, root: str | Path, *, repo_id: str, fps: int, image_size: tuple[int, int],
+                 calibration: StereoCalibration, source: str, settings: dict[str, Any],
+                 use_videos: bool = True, robot_type: str | None = None, kind: str = DATA_KIND_HUMAN_PLAY) -> None:
+        extra = {"confidence_key": OBS_EFFECTOR_CONFIDENCE}
+        if kind == DATA_KIND_HUMAN_PLAY:
+            extra["task"] = HUMAN_PLAY_TASK
+        super().__init__(root, repo_id=repo_id, fps=fps, image_size=image_size, calibration=calibration,
+                         source=source, settings=settings, use_videos=use_videos, robot_type=robot_type, kind=kind,
+                         features=human_play_features(int(image_size[0]), int(image_size[1]), use_videos),
+                         extra_meta=extra)
+
+    def add_frame(self, left: np.ndarray, right: np.ndarray, position: np.ndarray, valid: bool,
+                  confidence: float, task: str = HUMAN_PLAY_TASK) -> None:
+        """One frame: images at any size (resized to the dataset's), hand point (m, world), mask, confidence."""
+        position = np.asarray(position, dtype=np.float32).reshape(3)
+        if not np.isfinite(position).all():
+            raise ValueError("Hand position must be finite; give invalid frames a held position and valid=False.")
+        for image, name in ((left, "left"), (right, "right")):
+            image = np.asarray(image)
+            if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+                raise ValueError(f"{name} image must be RGB uint8 (H, W, 3), got {image.dtype} {image.shape}.")
+        self.add_raw_frame({
+            OBS_IMAGE_LEFT: left,
+            OBS_IMAGE_RIGHT: right,
+            OBS_EFFECTOR_POSITION: position,
+            OBS_EFFECTOR_VALID: np.array([1.0 if valid else 0.0], dtype=np.float32),
+            OBS_EFFECTOR_CONFIDENCE: np.array([float(np.clip(confidence, 0.0, 1.0))], dtype=np.float32),
+            "task": task,
+        })
