@@ -84,6 +84,14 @@ class DatasetFrames:
         self._lowdim = {key: torch.from_numpy(_column_as_array(hf, key)) for key in lowdim_keys}
 
     # ----------------------------------------------------------------------------------------- rows
+    @property
+    def index_capacity(self) -> int:
+        """One more than the largest absolute frame index (size of a table keyed by frame index)."""
+        return len(self._row_of_index)
+
+    def has_lowdim(self, key: str) -> bool:
+        return key in self._lowdim
+
     def rows(self, absolute_index: Tensor) -> np.ndarray:
         index = np.asarray(absolute_index.detach().cpu(), dtype=np.int64).reshape(-1)
         if index.size and (index.min() < 0 or index.max() >= len(self._row_of_index)):

@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION
-from lerobot_mimicplay.hub import LocalPathError, hub_is_offline, require_local_checkpoint
+from lerobot_mimicplay.hub import hub_is_offline, require_local_checkpoint
 from lerobot_mimicplay.policies.common.frames import DatasetFrames, sample_goal_indices
 from lerobot_mimicplay.policies.common.gmm import (
     GaussianMixtureHead,
@@ -147,12 +147,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         Loads strictly: a checkpoint missing any weight (e.g. the planner's) is an error, not a
         silently random module."""
         path = Path(str(pretrained_name_or_path)).expanduser()
-        if path.exists() or hub_is_offline():
-            try:
-                path = require_local_checkpoint(path, what="mimicplay (stage-2) checkpoint")
-            except LocalPathError:
-                raise
-            pretrained_name_or_path = path
+        if path.exists() or hub_is_offline():  # a Hub id is only tried when the Hub is on
+            pretrained_name_or_path = require_local_checkpoint(path, what="mimicplay (stage-2) checkpoint")
         kwargs.setdefault("strict", True)
         return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
 
@@ -327,9 +323,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def _cache_for(self, frames: DatasetFrames, device: torch.device) -> FrameFeatureCache:
         key = str(frames.root)
         if key not in self._caches:
-            capacity = int(frames._index_of_row.max()) + 1
             self._caches[key] = FrameFeatureCache(
-                capacity, len(self.conditioning_keys), self.config.image_feature_dim, device
+                frames.index_capacity, len(self.conditioning_keys), self.config.image_feature_dim, device
             )
         return self._caches[key]
 

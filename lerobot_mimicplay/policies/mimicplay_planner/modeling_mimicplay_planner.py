@@ -214,7 +214,7 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
         target = frames.lowdim(cfg.effector_key, trajectory_index).to(device)  # (B, N, 3)
         point_valid = inside.clone()
         sample_valid = torch.ones(len(index), dtype=torch.bool)
-        if cfg.effector_valid_key in frames._lowdim:
+        if frames.has_lowdim(cfg.effector_valid_key):
             point_valid &= frames.lowdim(cfg.effector_valid_key, trajectory_index)[..., 0] > 0.5
             sample_valid &= frames.lowdim(cfg.effector_valid_key, index)[..., 0] > 0.5
         sample_valid &= point_valid.any(dim=1)
