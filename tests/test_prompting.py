@@ -164,13 +164,14 @@ def _kitchen_ready() -> bool:
 
 @pytest.mark.skipif(not _kitchen_ready(), reason="the sim kitchen env (issue 3) has not landed: no envs.factory.create_kitchen_envs")
 def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script, human_play_root):
-    """lerobot-eval drives a (briefly trained) stage-2 policy in the sim kitchen, picking the prompt
+    """lerobot-eval drives a stage-2 policy in the sim kitchen, picking the prompt
     by the env's task string; a prompt dataset without that task makes it fail loudly."""
     import json
     import os
     import subprocess
+    from pathlib import Path
 
-    from policy_data import SyntheticSpec, cli_overrides, make_dataset, tiny_planner_policy
+    from policy_data import SyntheticSpec, make_dataset, tiny_planner_policy
 
     from lerobot_mimicplay.constants import DATA_KIND_PROMPTS, DATA_KIND_ROBOT_DEMOS
     from lerobot_mimicplay.envs.tasks import get_task
@@ -184,17 +185,17 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     torch.manual_seed(0)
     planner = tmp_path / "planner"
     tiny_planner_policy(human_play_root).save_pretrained(planner)
+    # A stage-2 checkpoint folder as lerobot-train writes it (weights + config + processors).
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_pre_post_processors
+
+    checkpoint = tmp_path / "controller" / "pretrained_model"
+    policy = tiny_controller_policy(demos, planner_path=str(planner), prompt_dataset_root=str(prompts))
+    policy.save_pretrained(checkpoint)
+    stats = LeRobotDatasetMetadata("local/demos", root=demos).stats
+    for pipeline in make_pre_post_processors(policy.config, dataset_stats=stats):
+        pipeline.save_pretrained(checkpoint)
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    train = subprocess.run(
-        [console_script("lerobot-train"), "--policy.type=mimicplay", f"--policy.planner_path={planner}",
-         f"--policy.prompt_dataset_root={prompts}", *cli_overrides(TINY_CONTROLLER),
-         "--dataset.repo_id=local/demos", f"--dataset.root={demos}", "--policy.push_to_hub=false", "--steps=2",
-         "--batch_size=2", f"--output_dir={tmp_path / 'train'}", "--save_freq=2", "--env_eval_freq=0",
-         "--policy.device=cpu", "--num_workers=0", "--wandb.enable=false"],
-        capture_output=True, text=True, env=env, timeout=300,
-    )
-    assert train.returncode == 0, train.stderr[-3000:]
-    checkpoint = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
 
     def evaluate(prompt_root, out):
         return subprocess.run(
@@ -208,6 +209,6 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     ok = evaluate(prompts, tmp_path / "eval")
     assert ok.returncode == 0, ok.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
-    assert "overall" in info
+    assert info["overall"]["n_episodes"] == 1 and Path(info["overall"]["video_paths"][0]).is_file()
     wrong = evaluate(wrong_prompts, tmp_path / "eval_wrong")
     assert wrong.returncode != 0 and "Known tasks" in (wrong.stdout + wrong.stderr)
