@@ -16,6 +16,12 @@ _CONFIG_MODULES = (
     "lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner",
     "lerobot_mimicplay.policies.mimicplay.configuration_mimicplay",
     "lerobot_mimicplay.envs.configs",
+    # Recording with lerobot-record (issue 4): cameras, robots and teleoperators of record/.
+    "lerobot_mimicplay.record.config_video_camera",
+    "lerobot_mimicplay.record.config_stereo_rig",
+    "lerobot_mimicplay.record.config_hand_tracker",
+    "lerobot_mimicplay.record.config_kitchen_robot",
+    "lerobot_mimicplay.record.config_kitchen_expert",
 )
 
 
