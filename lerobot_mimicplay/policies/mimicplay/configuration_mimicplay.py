@@ -75,9 +75,10 @@ class MimicPlayConfig(PreTrainedConfig):
     # GC-BC only: the views whose current and goal frames are encoded end to end.
     goal_image_keys: list[str] = field(default_factory=lambda: [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT])
 
-    # Training goal: the frame H ~ U[min, max] steps after the window's current step, same demo.
-    goal_horizon_min: int = 50
-    goal_horizon_max: int = 150
+    # Training goal: the frame H ~ U[min, max] steps after the window's current step, same demo
+    # (the paper's 10-30 s of 20 Hz robot data; ~1-3 subgoals of the sim kitchen's demos too).
+    goal_horizon_min: int = 200
+    goal_horizon_max: int = 600
 
     # Encoders (wrist; and the GC-BC goal views).
     vision_backbone: str = "resnet18"
@@ -109,10 +110,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # position is nearest to the robot's, searched `prompt_search_window` frames ahead of the current
     # one; after more than `prompt_max_wait` steps without progress it advances by one anyway; the
     # goal is `prompt_goal_gap` frames ahead of it. "fixed_rate": goal = gap + step (the paper text).
+    # The gap counts prompt frames: 200 (the paper's) suits robot prompts at 20 Hz; for a human
+    # prompt divide by how much faster the human moved (the sim hand: 3x -> ~70).
     prompt_dataset_repo_id: str | None = None
     prompt_dataset_root: str | None = None
     prompt_mode: str = "progress"
-    prompt_goal_gap: int = 100
+    prompt_goal_gap: int = 200
     prompt_search_window: int = 30
     prompt_max_wait: int = 5
     use_fused_encoders_at_inference: bool = True

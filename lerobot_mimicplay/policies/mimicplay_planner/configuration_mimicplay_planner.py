@@ -5,10 +5,12 @@ one ResNet-18 per third-person view (spatial softmax, 64-d feature), MLP [400, 4
 the latent plan, a 5-mode GMM (min std 1e-4, softplus) over the next 10 effector positions, batch
 16, lr 1e-4 without decay, KL weight 1000 between human and robot visual-feature statistics.
 
-The goal horizon is scaled to our data (see docs/policies.md, "Goal horizon"): the paper's
-H in [200, 600] frames (10-30 s at 20 Hz) assumes real-world tasks of several minutes; the sim
-kitchen's demos are a few hundred 20 Hz steps, so the defaults are [50, 150] frames (2.5-7.5 s,
-about one to two subgoals ahead). The `paper` recipe in configs/policy/ restores 200/600.
+The goal horizon is scaled to the data's timescale (docs/policies.md, "Goal horizon"): the paper's
+H in [200, 600] frames is 10-30 s of 20 Hz robot time, about one to three subgoals of its tasks
+(and of our sim kitchen's demos, ~225 robot steps per subgoal). The planner trains on human play,
+recorded at 20 fps by a sim hand 3x faster than the robot expert, so the same task progress is
+a third of the frames: defaults [70, 200]. A planner trained on robot demos ("0% human") uses
+[200, 600] (its recipe sets it).
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
 
     # Goal: the frame H steps ahead in the same episode, H ~ U[goal_horizon_min, goal_horizon_max]
     # (frames of the training data; clamped to the episode's last frame).
-    goal_horizon_min: int = 50
-    goal_horizon_max: int = 150
+    goal_horizon_min: int = 70
+    goal_horizon_max: int = 200
 
     # Target: the future effector trajectory, `trajectory_points` points `trajectory_stride` frames
     # apart, in world-frame metres (absolute positions, not normalised: see docs/policies.md).
