@@ -124,6 +124,7 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
 
 def test_recipes_parse_as_lerobot_train_configs():
     import draccus
+    import lerobot.policies  # noqa: F401  (registers LeRobot's own types: the folder has ACT/Diffusion recipes too)
     from lerobot.configs.train import TrainPipelineConfig
 
     from lerobot_mimicplay.plugin import register
