@@ -49,7 +49,7 @@ class TrackingJob:
     trim_to_shorter: bool = False
     rescale_calibration: bool = False
     gate_px: float | None = None
-    max_gap_s: float = 0.25
+    max_gap_s: float = 0.15
     smoothing_s: float = 0.25
     overlay: bool = True
     overlay_width: int = 1280  # side-by-side overlay width in pixels (both views)

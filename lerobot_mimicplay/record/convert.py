@@ -66,7 +66,7 @@ def _episode_ranges(dataset) -> list[tuple[int, int]]:
 
 def convert_human_play(recording: Path, root: Path, calibration_path: Path, *, repo_id: str = "local/human_play_recorded",
                        recording_repo_id: str | None = None, image_size: tuple[int, int] | None = None,
-                       max_gap_s: float = 0.25, smoothing_s: float = 0.25, use_videos: bool = True) -> dict[str, Any]:
+                       max_gap_s: float = 0.15, smoothing_s: float = 0.25, use_videos: bool = True) -> dict[str, Any]:
     """A `mimicplay_stereo_rig` + `mimicplay_hand_tracker` recording -> a human-play dataset."""
     from lerobot_mimicplay.datagen.human_dataset import HumanPlayDatasetWriter
     from lerobot_mimicplay.hand_tracking.calibration import load_calibration
@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
     human.add_argument("--calib", type=Path, required=True, help="the rig's calibration JSON (--robot.calibration)")
     human.add_argument("--root", type=Path, required=True, help="human-play dataset to create or append to")
     human.add_argument("--repo-id", default="local/human_play_recorded")
-    human.add_argument("--max-gap-s", type=float, default=0.25)
+    human.add_argument("--max-gap-s", type=float, default=0.15)
     human.add_argument("--smoothing-s", type=float, default=0.25)
     robot = sub.add_parser("robot-demos", help="sim kitchen robot recording -> robot-demo dataset")
     robot.add_argument("--recording", type=Path, required=True, help="lerobot-record's --dataset.root")

@@ -68,7 +68,7 @@ def build_track_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rescale-calibration", action="store_true",
                         help="scale the calibration to the videos' size when it has the same aspect ratio")
     parser.add_argument("--gate-px", type=float, help="reprojection gate in pixels (default: 1%% of the image diagonal)")
-    parser.add_argument("--max-gap-s", type=float, default=0.25, help="interpolate gaps up to this long; longer stay invalid")
+    parser.add_argument("--max-gap-s", type=float, default=0.15, help="interpolate gaps up to this long; longer stay invalid")
     parser.add_argument("--smoothing-s", type=float, default=0.25, help="zero-lag smoothing window in seconds (0: off)")
     parser.add_argument("--no-overlay", action="store_true", help="skip the overlay video")
     parser.add_argument("--overlay-width", type=int, default=1280, help="width of the side-by-side overlay video")
