@@ -38,7 +38,7 @@ class ExpertConfig:
     waypoint_jitter_m: float = 0.015
     speed_jitter: float = 0.2
     max_rotation_speed_rad_s: float = 1.2
-    max_steps_per_waypoint: int = 60
+    max_steps_per_waypoint: int = 40  # beyond the waypoint's travel time at its speed
     max_attempts: int = 3
 
 
@@ -140,6 +140,9 @@ class ScriptedExpert:
         action[6] = waypoint.gripper
         self._gripper = waypoint.gripper
 
+        if self._steps_on_waypoint == 0:  # time allowed: the travel time at its speed, plus a margin
+            travel = max(distance / (waypoint.speed / CONTROL_HZ), angle / max_angle)
+            self._step_budget = int(travel) + cfg.max_steps_per_waypoint
         reached = (
             np.linalg.norm(waypoint.pos - tcp_pos) <= waypoint.tolerance_m
             and np.linalg.norm(rotation_error(waypoint.rot, tcp_rot)) <= 0.15
@@ -149,7 +152,7 @@ class ScriptedExpert:
             self._settled += 1
             if self._settled > waypoint.settle_steps:
                 self._advance()
-        elif self._steps_on_waypoint >= cfg.max_steps_per_waypoint:
+        elif self._steps_on_waypoint >= self._step_budget:
             self._advance()  # blocked (contact) or slow: move on, the retry logic catches failures
         return np.clip(action, -1.0, 1.0)
 

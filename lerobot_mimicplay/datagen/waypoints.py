@@ -180,7 +180,7 @@ def plan_open_microwave(
     bar_path = _arc(g.microwave_hinge, bar, np.array([0.0, 0.0, 1.0]), fractions * turn)
     grip_offset = rot.T @ (grasp - bar)  # TCP relative to the bar, fixed in the hand frame
     plan = [
-        Waypoint(pre, rot, GRIPPER_OPEN, label="microwave: in front of handle", free_space=True),
+        Waypoint(pre, rot, GRIPPER_OPEN, tolerance_m=0.006, label="microwave: in front of handle"),
         Waypoint(grasp, rot, GRIPPER_OPEN, speed=0.12, tolerance_m=0.006, label="microwave: at handle"),
         Waypoint(grasp, rot, GRIPPER_CLOSED, settle_steps=8, tolerance_m=0.006, label="microwave: grip"),
     ]
@@ -215,13 +215,15 @@ def plan_move_kettle(
     if abs(yaw) > np.pi / 2:  # the bar has two ends: use the one that faces the robot
         yaw -= np.sign(yaw) * np.pi
     rot = forward_orientation(yaw, pitch)
-    grasp = g.kettle_handle.copy()
+    # 1.2 cm short of the bar's axis: the palm is 4 cm behind the TCP and the bar 3.2 cm thick.
+    grasp = g.kettle_handle - rot[:, 2] * 0.012
     offset = g.kettle_pos - grasp  # kettle base relative to the grasp point, kept while carrying
     place = np.array([goal_xy[0], goal_xy[1], KETTLE_REST_Z + 0.008]) - offset
     lift_z = grasp[2] + 0.10
     above = grasp - rot[:, 2] * 0.10
     return [
-        Waypoint(above, rot, GRIPPER_OPEN, label="kettle: above handle", free_space=True),
+        # On the approach line, precisely: the open fingers clear the 6.4 cm bar by only 8 mm a side.
+        Waypoint(above, rot, GRIPPER_OPEN, tolerance_m=0.004, label="kettle: above handle"),
         Waypoint(grasp, rot, GRIPPER_OPEN, speed=0.12, tolerance_m=0.006, label="kettle: at handle"),
         Waypoint(grasp, rot, GRIPPER_CLOSED, settle_steps=10, tolerance_m=0.006, label="kettle: grasp"),
         Waypoint(np.array([grasp[0], grasp[1], lift_z]), rot, GRIPPER_CLOSED, speed=0.15, label="kettle: lift"),
@@ -233,31 +235,35 @@ def plan_move_kettle(
 
 
 def _plan_turn_knob(g: KitchenGeometry, which: str, target_angle: float = -1.15) -> list[Waypoint]:
-    """Push the top of the knob's bar sideways (+x) along its circle: turns it toward 'on'."""
+    """Take the knob's bar between the fingers and twist the wrist about the knob's axis.
+
+    The hand approaches along the knob axis (level, from the front) with the fingers either side of
+    the bar, closes, and turns about the axis; the bar is a box, so the twist is carried by the finger
+    faces, not by friction. (Pushing the bar sideways instead jams: the bar has to slide along the
+    fingers as it turns.)
+    """
     centre = g.knob_centres[which]
-    axis = np.array([0.0, -1.0, 0.0])  # knob joints turn about -y; negative angles = bar top to +x
-    rot = forward_orientation(0.0, HIGH_TARGET_PITCH_RAD)
-    # Contact at the bar's -x face, 3 cm above the knob centre. The bar stands 2-5.6 cm proud of the
-    # knob's disc; the fingertips must stop 1 cm short of the disc, or pressing on it brakes the knob.
-    disc_front_y = centre[1] - 0.021
-    tip_y = disc_front_y - 0.01
-    contact = np.array([centre[0] - 0.014 - 0.012, tip_y - (FINGERTIP_REACH_M - PUSHER_OFFSET_M) * rot[1, 2], centre[2] + 0.03])
+    axis = np.array([0.0, -1.0, 0.0])  # knob joints turn about -y; negative angles = "on"
     current = g.knob_angles[which]
-    angles = np.linspace(0.0, target_angle - current, 6)[1:]
-    push = _arc(centre, contact, axis, angles)
-    # Rotating the contact with the current knob angle already applied.
-    start = centre + rot_axis(axis, current) @ (contact - centre)
-    start_tcp = _pusher_to_tcp(start, rot)
+    # Fingers across the bar as it stands now; the bar stands 2-5.6 cm proud of the knob's disc and
+    # the fingertips stop 8 mm short of the disc (pressing on it would brake the knob).
+    start_rot = rot_axis(axis, current) @ forward_orientation(0.0, pitch=0.0)
+    tip_y = centre[1] - 0.021 - 0.008
+    grasp = np.array([centre[0], tip_y - FINGERTIP_REACH_M, centre[2]])
+    turn = target_angle - current
     plan = [
-        Waypoint(start_tcp + [-0.02, -0.10, 0.03], rot, GRIPPER_CLOSED, label=f"{which} knob: in front", free_space=True),
-        Waypoint(start_tcp + [-0.01, 0.0, 0.0], rot, GRIPPER_CLOSED, speed=0.1, tolerance_m=0.005, label=f"{which} knob: beside bar"),
+        Waypoint(grasp + [0.0, -0.08, 0.0], start_rot, GRIPPER_OPEN, tolerance_m=0.006, label=f"{which} knob: in front"),
+        Waypoint(grasp, start_rot, GRIPPER_OPEN, speed=0.1, tolerance_m=0.005, label=f"{which} knob: at bar"),
+        Waypoint(grasp, start_rot, GRIPPER_CLOSED, settle_steps=6, tolerance_m=0.006, label=f"{which} knob: grip"),
     ]
+    for fraction in np.linspace(0.0, 1.0, 5)[1:]:
+        rot = rot_axis(axis, fraction * turn) @ start_rot
+        plan.append(Waypoint(grasp, rot, GRIPPER_CLOSED, tolerance_m=0.01, label=f"{which} knob: turn"))
+    end_rot = plan[-1].rot
     plan += [
-        Waypoint(_pusher_to_tcp(p, rot), rot, GRIPPER_CLOSED, speed=0.08, tolerance_m=0.008, label=f"{which} knob: push")
-        for p in push
+        Waypoint(grasp, end_rot, GRIPPER_OPEN, settle_steps=5, tolerance_m=0.01, label=f"{which} knob: release"),
+        Waypoint(grasp + [0.0, -0.12, 0.0], end_rot, GRIPPER_OPEN, label=f"{which} knob: back off", free_space=True),
     ]
-    last = _pusher_to_tcp(push[-1], rot)
-    plan.append(Waypoint(last + [0.0, -0.12, 0.02], rot, GRIPPER_CLOSED, label=f"{which} knob: back off", free_space=True))
     return plan
 
 
@@ -278,7 +284,7 @@ def plan_switch_on_light(g: KitchenGeometry, target_angle: float = -0.75) -> lis
     push = _arc(g.light_pivot, contact, axis, angles)
     start = _pusher_to_tcp(contact, rot)
     plan = [
-        Waypoint(start + [0.02, -0.10, 0.02], rot, GRIPPER_CLOSED, label="light: in front", free_space=True),
+        Waypoint(start + [0.02, -0.10, 0.02], rot, GRIPPER_CLOSED, label="light: in front"),
         Waypoint(start + [0.01, 0.0, 0.0], rot, GRIPPER_CLOSED, speed=0.1, tolerance_m=0.005, label="light: beside lever"),
     ]
     plan += [
@@ -297,7 +303,7 @@ def plan_open_slide_cabinet(g: KitchenGeometry, target_opening: float = 0.3) -> 
     travel = max(target_opening - g.slide_opening, 0.05)
     end = start + [travel, 0.0, 0.0]
     return [
-        Waypoint(start + [-0.02, -0.10, -0.02], rot, GRIPPER_CLOSED, label="slide: in front", free_space=True),
+        Waypoint(start + [-0.02, -0.10, -0.02], rot, GRIPPER_CLOSED, label="slide: in front"),
         Waypoint(start, rot, GRIPPER_CLOSED, speed=0.1, tolerance_m=0.005, label="slide: beside handle"),
         Waypoint(start + [travel / 2, 0.0, 0.0], rot, GRIPPER_CLOSED, speed=0.12, tolerance_m=0.01, label="slide: push"),
         Waypoint(end, rot, GRIPPER_CLOSED, speed=0.12, tolerance_m=0.01, label="slide: push"),

@@ -1,7 +1,8 @@
 """LeRobot `EnvConfig` for the MimicPlay kitchen, registered as `mimicplay_kitchen`.
 
 `--env.task` takes one task name or a comma-separated list; each task becomes its own vector env,
-so `lerobot-eval` reports success per task (as it does for LIBERO suites).
+so `lerobot-eval` reports success per task (as it does for LIBERO suites). Importing this module is
+cheap (no MuJoCo): it also registers the gymnasium ids `gym_mimicplay_kitchen/<task>`.
 """
 
 from __future__ import annotations
@@ -19,19 +20,25 @@ from lerobot_mimicplay.constants import (
     CAMERA_RIGHT,
     CAMERA_WRIST,
     OBS_EFFECTOR_POSITION,
+    OBS_EFFECTOR_VALID,
     OBS_IMAGE_LEFT,
     OBS_IMAGE_RIGHT,
     OBS_IMAGE_WRIST,
     ROBOT_STATE_DIM,
 )
+from lerobot_mimicplay.envs.registration import register_gym_envs
+from lerobot_mimicplay.envs.tasks import parse_task_list
+
+register_gym_envs()
 
 
 @EnvConfig.register_subclass("mimicplay_kitchen")
 @dataclass
 class MimicPlayKitchenEnvConfig(EnvConfig):
-    task: str = "task_1"
+    task: str = "task_1"  # one of envs.tasks.TASK_NAMES, or several comma-separated
     fps: int = 20  # the paper's control rate
-    episode_length: int = 600
+    # 60 s per episode: the scripted expert needs 650-1150 steps for 3-4 subgoals (docs/kitchen.md).
+    episode_length: int = 1200
     observation_height: int = 84
     observation_width: int = 84
     render_mode: str = "rgb_array"
@@ -41,6 +48,7 @@ class MimicPlayKitchenEnvConfig(EnvConfig):
             ACTION: ACTION,
             "agent_pos": OBS_STATE,
             "effector_position": OBS_EFFECTOR_POSITION,
+            "effector_valid": OBS_EFFECTOR_VALID,
             f"pixels/{CAMERA_LEFT}": OBS_IMAGE_LEFT,
             f"pixels/{CAMERA_RIGHT}": OBS_IMAGE_RIGHT,
             f"pixels/{CAMERA_WRIST}": OBS_IMAGE_WRIST,
@@ -48,11 +56,15 @@ class MimicPlayKitchenEnvConfig(EnvConfig):
     )
 
     def __post_init__(self) -> None:
+        parse_task_list(self.task)  # unknown names fail here, with the list of known ones
+        if self.episode_length < 1:
+            raise ValueError(f"env.episode_length must be >= 1, got {self.episode_length}.")
         image_shape = (self.observation_height, self.observation_width, 3)
         self.features = {
             ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(ACTION_DIM,)),
             "agent_pos": PolicyFeature(type=FeatureType.STATE, shape=(ROBOT_STATE_DIM,)),
             "effector_position": PolicyFeature(type=FeatureType.STATE, shape=(3,)),
+            "effector_valid": PolicyFeature(type=FeatureType.STATE, shape=(1,)),
             **{
                 f"pixels/{camera}": PolicyFeature(type=FeatureType.VISUAL, shape=image_shape)
                 for camera in (CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST)
@@ -61,7 +73,7 @@ class MimicPlayKitchenEnvConfig(EnvConfig):
 
     @property
     def task_names(self) -> list[str]:
-        return [name.strip() for name in self.task.split(",") if name.strip()]
+        return parse_task_list(self.task)
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:

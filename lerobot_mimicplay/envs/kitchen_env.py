@@ -25,7 +25,8 @@ from gymnasium import spaces
 
 from lerobot_mimicplay.constants import ACTION_DIM, CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST, ROBOT_STATE_DIM
 from lerobot_mimicplay.envs import scene as kitchen_scene  # configures headless GL before mujoco loads
-from lerobot_mimicplay.envs.calibration import CameraCalibration, calibration_from_mujoco
+from lerobot_mimicplay.envs.calibration import calibration_from_mujoco, stereo_calibration_from_mujoco
+from lerobot_mimicplay.hand_tracking.calibration import CameraCalibration, StereoCalibration
 from lerobot_mimicplay.envs.controller import ControlLimits, DifferentialIKController, mat_to_quat, validate_action
 from lerobot_mimicplay.envs.tasks import ObjectState, SubgoalTracker, get_task, task_index
 
@@ -125,9 +126,12 @@ class MimicPlayKitchenEnv(gym.Env):
         self._index_model()
 
         image = spaces.Box(0, 255, (self.observation_height, self.observation_width, 3), dtype=np.uint8)
+        # Finite bounds: positions within the 10 m room, unit quaternion, gripper opening 0 .. 8 cm.
+        state_low = np.array([-5.0, -5.0, -5.0, -1.0, -1.0, -1.0, -1.0, 0.0], dtype=np.float32)
+        state_high = np.array([5.0, 5.0, 5.0, 1.0, 1.0, 1.0, 1.0, 0.1], dtype=np.float32)
         observation_spaces: dict[str, spaces.Space] = {
-            "agent_pos": spaces.Box(-np.inf, np.inf, (ROBOT_STATE_DIM,), dtype=np.float32),
-            "effector_position": spaces.Box(-np.inf, np.inf, (3,), dtype=np.float32),
+            "agent_pos": spaces.Box(state_low, state_high, dtype=np.float32),
+            "effector_position": spaces.Box(-5.0, 5.0, (3,), dtype=np.float32),
             "effector_valid": spaces.Box(0.0, 1.0, (1,), dtype=np.float32),
         }
         if self.obs_type == "pixels_agent_pos":
@@ -299,13 +303,20 @@ class MimicPlayKitchenEnv(gym.Env):
             self._renderer = None
 
     # --- calibration -----------------------------------------------------------------------------
-    def camera_calibration(self, cameras: tuple[str, ...] = (CAMERA_LEFT, CAMERA_RIGHT)) -> dict[str, CameraCalibration]:
-        """Per third-person camera: K, dist, T_world_camera (OpenCV axes) for this env's image size."""
-        mujoco.mj_kinematics(self.model, self.data)  # camera poses are static, but be safe before reset
+    def _camera_poses(self) -> None:
+        # Fixed cameras do not move, but their world poses exist only after kinematics ran.
+        mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_camlight(self.model, self.data)
+
+    def camera_calibration(self, cameras: tuple[str, ...] = (CAMERA_LEFT, CAMERA_RIGHT)) -> dict[str, CameraCalibration]:
+        """Per camera: K, dist, T_world_camera (OpenCV axes), width, height for this env's image size."""
+        self._camera_poses()
         return {
-            camera: calibration_from_mujoco(
-                self.model, self.data, camera, self.observation_width, self.observation_height
-            )
+            camera: calibration_from_mujoco(self.model, self.data, camera, self.observation_width, self.observation_height)
             for camera in cameras
         }
+
+    def stereo_calibration(self) -> StereoCalibration:
+        """The `left`/`right` calibration in the format of `meta/mimicplay.json`."""
+        self._camera_poses()
+        return stereo_calibration_from_mujoco(self.model, self.data, self.observation_width, self.observation_height)

@@ -190,6 +190,18 @@ def _set_contact_model(spec: mujoco.MjSpec) -> None:
     spec.option.impratio = 10.0
 
 
+# The asset damps the burner knobs with 2 N m s/rad: turning one at a human pace then takes ~150 N on
+# its 3 cm bar. Real stove knobs turn with a few newtons.
+KNOB_JOINTS = ("knob_Joint_1", "knob_Joint_2", "knob_Joint_3", "knob_Joint_4")
+KNOB_DAMPING = 0.2
+
+
+def _ease_the_knobs(spec: mujoco.MjSpec) -> None:
+    for joint in spec.joints:
+        if joint.name in KNOB_JOINTS:
+            joint.damping = [KNOB_DAMPING, 0.0, 0.0]
+
+
 def _set_robot_dynamics(spec: mujoco.MjSpec) -> None:
     """Gravity-compensated arm with stiffer servos, so 50 ms position commands are tracked."""
     for body in spec.bodies:
@@ -259,6 +271,7 @@ def build_kitchen_spec(
         spec.delete(key)
     spec.modelname = "mimicplay_kitchen"
     _set_contact_model(spec)
+    _ease_the_knobs(spec)
     if cheap_rendering:
         _make_cheap_to_render(spec)
     _close_the_room(spec)
