@@ -368,3 +368,21 @@ def test_lerobot_config_builds_one_vector_env_per_task():
             vec.close()
     with pytest.raises(ValueError, match="Known tasks"):
         MimicPlayKitchenEnvConfig(task="task_1,microwave")
+
+
+def test_finished_episodes_are_logged_for_the_subgoal_metric(tmp_path):
+    import json
+
+    env = MimicPlayKitchenEnv("unseen_easy", obs_type="agent_pos", episode_length=2, episode_log_dir=str(tmp_path))
+    try:
+        for seed in (5, 6):
+            env.reset(seed=seed)
+            env.step(np.zeros(7))
+            env.step(np.zeros(7))
+    finally:
+        env.close()
+    (log,) = tmp_path.glob("unseen_easy-*.jsonl")
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [r["seed"] for r in records] == [5, 6]
+    assert all(r["task"] == "unseen_easy" and r["num_subgoals"] == 3 and r["num_completed_subgoals"] == 0 for r in records)
+    assert all(r["steps"] == 2 and r["is_success"] is False for r in records)

@@ -42,6 +42,9 @@ class MimicPlayKitchenEnvConfig(EnvConfig):
     observation_height: int = 84
     observation_width: int = 84
     render_mode: str = "rgb_array"
+    # Folder for one JSON line per finished episode (task, completed subgoals, ...): the paper's
+    # Subgoal metric, which lerobot-eval's eval_info.json does not report. None: no log.
+    episode_log_dir: str | None = None
     features: dict[str, PolicyFeature] = field(default_factory=dict)
     features_map: dict[str, str] = field(
         default_factory=lambda: {
@@ -77,12 +80,15 @@ class MimicPlayKitchenEnvConfig(EnvConfig):
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
-        return {
+        kwargs: dict[str, Any] = {
             "observation_height": self.observation_height,
             "observation_width": self.observation_width,
             "episode_length": self.episode_length,
             "render_mode": self.render_mode,
         }
+        if self.episode_log_dir:
+            kwargs["episode_log_dir"] = str(self.episode_log_dir)
+        return kwargs
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
         from lerobot_mimicplay.envs.factory import create_kitchen_envs

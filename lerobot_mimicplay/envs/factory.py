@@ -27,7 +27,7 @@ def make_kitchen_env(task: str, **kwargs: Any) -> gym.Env:
 
 def create_kitchen_envs(cfg: Any, n_envs: int, use_async_envs: bool = False) -> dict[str, dict[int, Any]]:
     """One vector env of `n_envs` copies per task in `cfg.task` (comma-separated names)."""
-    from lerobot.envs.utils import _LazyAsyncVectorEnv
+    from lerobot.envs.utils import _LazyAsyncVectorEnv, freeze_after_episode_end
 
     if not isinstance(n_envs, int) or n_envs < 1:
         raise ValueError(f"n_envs must be a positive int, got {n_envs!r}.")
@@ -39,7 +39,9 @@ def create_kitchen_envs(cfg: Any, n_envs: int, use_async_envs: bool = False) -> 
         if use_async_envs and n_envs > 1:
             envs[task_index(task)] = _LazyAsyncVectorEnv(factories)
         else:
+            # Frozen after their episode (as LeRobot's async path does): a sub-env that finished
+            # early is not auto-reset into an extra, unreported (but logged) episode.
             envs[task_index(task)] = gym.vector.SyncVectorEnv(
-                factories, autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
+                [freeze_after_episode_end(f) for f in factories], autoreset_mode=gym.vector.AutoresetMode.NEXT_STEP
             )
     return {SUITE_NAME: envs}

@@ -83,6 +83,79 @@ class InitialStateRanges:
     slide_cabinet_m: tuple[float, float] = (0.0, 0.04)
 
 
+class EpisodeLog:
+    """One JSON line per finished episode, for metrics LeRobot's eval does not aggregate.
+
+    `lerobot-eval` reports only `is_success` (the paper's Long-horizon metric); the paper's Subgoal
+    metric needs each episode's progress. Every env instance writes its own file, so parallel
+    sub-envs never interleave lines.
+    """
+
+    def __init__(self, directory: str, task: str) -> None:
+        import os
+        import uuid
+        from pathlib import Path
+
+        self.path = Path(directory).expanduser() / f"{task}-{os.getpid()}-{uuid.uuid4().hex[:8]}.jsonl"
+
+    def write(self, record: dict[str, Any]) -> None:
+        import json
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a") as file:
+            file.write(json.dumps(record) + "\n")
+
+
+# Task-relevant articulated joints: ObjectState field -> joint name in the asset.
+OBJECT_JOINTS = {
+    "microwave": "microwave",
+    "bottom_knob": "knob_Joint_1",
+    "top_knob": "knob_Joint_4",
+    "light_switch": "light_switch",
+    "slide_cabinet": "slide_cabinet",
+}
+
+
+@dataclass(frozen=True)
+class InitialObjectState:
+    """Where the objects start: articulated joint positions (by asset joint name) and the kettle pose."""
+
+    joints: dict[str, float]
+    kettle_xy: tuple[float, float]
+    kettle_yaw: float
+    kettle_z: float = 1.6203  # resting on the stove
+
+    def kettle_qpos(self) -> np.ndarray:
+        """The kettle's free-joint qpos (position, wxyz quaternion)."""
+        half = self.kettle_yaw / 2
+        return np.array([self.kettle_xy[0], self.kettle_xy[1], self.kettle_z, np.cos(half), 0.0, 0.0, np.sin(half)])
+
+
+def sample_initial_object_state(
+    rng: np.random.Generator, ranges: InitialStateRanges | None = None, randomize: bool = True
+) -> InitialObjectState:
+    """The objects' part of the initial-state distribution all tasks share.
+
+    One function for every scene built on the kitchen (robot env, simulated human play), so human
+    play and robot demos start from the same distribution.
+    """
+    r = ranges or InitialStateRanges()
+    kettle_xy = np.array(KETTLE_START_XY, dtype=float)
+    kettle_yaw = float(KETTLE_START_YAW)
+    joints = dict.fromkeys(OBJECT_JOINTS.values(), 0.0)
+    if randomize:
+        kettle_xy += rng.uniform(-r.kettle_xy_m, r.kettle_xy_m, size=2)
+        kettle_yaw += rng.uniform(-r.kettle_yaw_rad, r.kettle_yaw_rad)
+        joints = {
+            OBJECT_JOINTS["microwave"]: rng.uniform(*r.microwave_rad),
+            OBJECT_JOINTS["bottom_knob"]: rng.uniform(*r.knob_rad),
+            OBJECT_JOINTS["top_knob"]: rng.uniform(*r.knob_rad),
+            OBJECT_JOINTS["light_switch"]: rng.uniform(*r.light_switch_rad),
+            OBJECT_JOINTS["slide_cabinet"]: rng.uniform(*r.slide_cabinet_m),
+        }
+    return InitialObjectState({k: float(v) for k, v in joints.items()}, (float(kettle_xy[0]), float(kettle_xy[1])), kettle_yaw)
+
+
 class MimicPlayKitchenEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": CONTROL_HZ}
 
@@ -97,6 +170,7 @@ class MimicPlayKitchenEnv(gym.Env):
         control_limits: ControlLimits | None = None,
         initial_state_ranges: InitialStateRanges | None = None,
         obs_type: str = "pixels_agent_pos",
+        episode_log_dir: str | None = None,
     ) -> None:
         super().__init__()
         if obs_type not in OBS_TYPES:
@@ -118,6 +192,8 @@ class MimicPlayKitchenEnv(gym.Env):
         self._max_episode_steps = int(episode_length)  # read by LeRobot's eval (`env.call(...)`)
         self.randomize_initial_state = randomize_initial_state
         self.ranges = initial_state_ranges or InitialStateRanges()
+        self.episode_log = EpisodeLog(episode_log_dir, self.task) if episode_log_dir else None
+        self._episode_seed: int | None = None
 
         self.model = kitchen_scene.build_kitchen_spec().compile()
         self.model.opt.timestep = PHYSICS_TIMESTEP_S
@@ -151,14 +227,8 @@ class MimicPlayKitchenEnv(gym.Env):
         def qadr(joint: str) -> int:
             return int(m.jnt_qposadr[m.joint(joint).id])
 
-        self._qadr = {
-            "microwave": qadr("microwave"),
-            "bottom_knob": qadr("knob_Joint_1"),
-            "top_knob": qadr("knob_Joint_4"),
-            "light_switch": qadr("light_switch"),
-            "slide_cabinet": qadr("slide_cabinet"),
-            "kettle": qadr(kitchen_scene.KETTLE_JOINT),
-        }
+        self._qadr = {name: qadr(joint) for name, joint in OBJECT_JOINTS.items()}
+        self._qadr["kettle"] = qadr(kitchen_scene.KETTLE_JOINT)
         # Joints coupled to a knob/switch by an equality constraint (driver = ratio * follower) are
         # set consistently at reset.
         self._coupled = {
@@ -190,32 +260,21 @@ class MimicPlayKitchenEnv(gym.Env):
         rng = self.np_random
         mujoco.mj_resetData(m, d)
         arm = HOME_ARM_QPOS.copy()
-        fingers = np.full(2, 0.04)
-        kettle_xy = np.array(KETTLE_START_XY)
-        kettle_yaw = KETTLE_START_YAW
-        articulated = {"microwave": 0.0, "bottom_knob": 0.0, "top_knob": 0.0, "light_switch": 0.0, "slide_cabinet": 0.0}
         if self.randomize_initial_state:
             arm += rng.uniform(-r.arm_joint_noise_rad, r.arm_joint_noise_rad, size=7)
-            kettle_xy += rng.uniform(-r.kettle_xy_m, r.kettle_xy_m, size=2)
-            kettle_yaw += rng.uniform(-r.kettle_yaw_rad, r.kettle_yaw_rad)
-            articulated = {
-                "microwave": rng.uniform(*r.microwave_rad),
-                "bottom_knob": rng.uniform(*r.knob_rad),
-                "top_knob": rng.uniform(*r.knob_rad),
-                "light_switch": rng.uniform(*r.light_switch_rad),
-                "slide_cabinet": rng.uniform(*r.slide_cabinet_m),
-            }
+        objects = sample_initial_object_state(rng, r, randomize=self.randomize_initial_state)
         d.qpos[self.controller.qpos_idx] = arm
-        d.qpos[self.controller.finger_qpos_idx] = fingers
-        for name, value in articulated.items():
-            d.qpos[self._qadr[name]] = value
+        d.qpos[self.controller.finger_qpos_idx] = 0.04
+        for joint, value in objects.joints.items():
+            adr = int(m.jnt_qposadr[m.joint(joint).id])
+            d.qpos[adr] = value
+            name = {v: k for k, v in OBJECT_JOINTS.items()}[joint]
             if name in self._coupled:
-                adr, ratio = self._coupled[name]
-                lo, hi = m.jnt_range[self._joint_of_qadr(adr)]
-                d.qpos[adr] = np.clip(value / ratio, lo, hi)
+                follower, ratio = self._coupled[name]
+                lo, hi = m.jnt_range[self._joint_of_qadr(follower)]
+                d.qpos[follower] = np.clip(value / ratio, lo, hi)
         k = self._qadr["kettle"]
-        d.qpos[k : k + 3] = (kettle_xy[0], kettle_xy[1], 1.6203)
-        d.qpos[k + 3 : k + 7] = (np.cos(kettle_yaw / 2), 0.0, 0.0, np.sin(kettle_yaw / 2))
+        d.qpos[k : k + 7] = objects.kettle_qpos()
         mujoco.mj_forward(m, d)
         # Let the kettle settle on the stove with the arm held by its servos.
         self.controller.reset(d)
@@ -274,6 +333,7 @@ class MimicPlayKitchenEnv(gym.Env):
     # --- gym API -------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        self._episode_seed = seed
         self._sample_initial_state()
         self.tracker.reset(self.object_state())
         self._step_count = 0
@@ -288,7 +348,13 @@ class MimicPlayKitchenEnv(gym.Env):
         observation = self._observation()
         terminated = self.tracker.is_success
         truncated = self._step_count >= self._max_episode_steps and not terminated
-        return observation, float(len(counted)), terminated, truncated, self._info()
+        info = self._info()
+        if (terminated or truncated) and self.episode_log is not None:
+            self.episode_log.write(
+                {**info, "seed": self._episode_seed, "steps": self._step_count,
+                 "completed_at_step": list(self.tracker.completed_at_step)}
+            )
+        return observation, float(len(counted)), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
