@@ -22,7 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import resource
+import os
 import shutil
 import statistics
 import subprocess
@@ -39,6 +39,7 @@ sys.path.insert(0, str(REPO / "tests"))  # the synthetic-dataset helper shared w
 logging.disable(logging.WARNING)
 
 IMAGE = 84
+BURST = 20  # interleaved rounds per burst when looking for the quietest stretch
 CAMERAS = ("observation.images.left", "observation.images.right", "observation.images.wrist")
 
 
@@ -124,15 +125,25 @@ def bench_latency(data: dict[str, Path], work: Path, calls: int) -> dict:
             act.select_action(act_obs)
             mimicplay.select_action(obs)
             unfused.select_action(obs)
-        times = {"mimicplay": [], "mimicplay (unfused encoders)": [], "act": []}
+        names = ("mimicplay", "act", "mimicplay (unfused encoders)")
+        runs = {"mimicplay": (mimicplay, obs), "act": (act, act_obs), "mimicplay (unfused encoders)": (unfused, obs)}
+        times: dict[str, list[float]] = {name: [] for name in names}
         for _ in range(calls):
-            for name, policy, batch in (("mimicplay", mimicplay, obs), ("act", act, act_obs),
-                                        ("mimicplay (unfused encoders)", unfused, obs)):
+            for name in names:  # interleaved: every policy sees the same machine load
+                policy, batch = runs[name]
                 start = time.perf_counter()
                 policy.select_action(batch)
                 times[name].append((time.perf_counter() - start) * 1000)
     result = {name: {"p50_ms": statistics.median(t), "p90_ms": _percentile(t, 0.9), "n": len(t)} for name, t in times.items()}
     result["ratio_act_over_mimicplay_p50"] = result["act"]["p50_ms"] / result["mimicplay"]["p50_ms"]
+    # The machine is shared: also report the quietest burst of 20 interleaved rounds.
+    bursts = [
+        {name: statistics.median(times[name][i : i + BURST]) for name in names}
+        for i in range(0, calls - BURST + 1, BURST)
+    ]
+    quietest = min(bursts, key=lambda b: b["act"] + b["mimicplay"])
+    result["quietest_burst_p50_ms"] = quietest
+    result["quietest_burst_ratio_act_over_mimicplay"] = quietest["act"] / quietest["mimicplay"]
     result["first_call_s"] = first_call_s
     result["params_M"] = {
         "mimicplay": sum(p.numel() for p in mimicplay.parameters()) / 1e6,
@@ -282,7 +293,11 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
 
 # ------------------------------------------------------------------------------------ 4. memory
 MEMORY_SNIPPET = r"""
-import json, resource, sys, torch
+import json, sys, torch
+def hwm_mib():  # this process's own peak RSS (ru_maxrss would include the parent's, inherited at fork)
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
 sys.path.insert(0, {tests!r}); sys.path.insert(0, {bench!r})
 import bench_policies as b
 from pathlib import Path
@@ -304,7 +319,7 @@ ds = LeRobotDataset("local/x", root=root, delta_timestamps=resolve_delta_timesta
 pre, _ = make_pre_post_processors(policy.config, dataset_stats=ds.meta.stats)
 loader = torch.utils.data.DataLoader(ds, batch_size=16, shuffle=True, drop_last=True)
 opt = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = hwm_mib()
 it = iter(loader)
 for _ in range(3):
     batch = b._to_float(next(it), ds)
@@ -312,8 +327,8 @@ for _ in range(3):
     policy.train()
     loss, _ = policy(batch)
     opt.zero_grad(); loss.backward(); opt.step()
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({{"peak_rss_MiB": after / 1024, "rss_before_training_MiB": before / 1024}}))
+after = hwm_mib()
+print(json.dumps({{"peak_rss_MiB": after, "rss_before_training_MiB": before}}))
 """
 
 
@@ -351,7 +366,8 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
     try:
         data = _datasets(work / "data", args.episodes, args.frames, use_videos=not args.images)
-        results = {"threads": torch.get_num_threads(), "torch": torch.__version__}
+        results = {"threads": torch.get_num_threads(), "torch": torch.__version__,
+                   "load_average_at_start": list(os.getloadavg())}
         if "latency" in parts:
             results["latency"] = bench_latency(data, work, args.calls)
         if "training" in parts:
@@ -360,6 +376,7 @@ def main() -> None:
             results["loading"] = bench_loading(data, samples=64)
         if "memory" in parts:
             results["memory"] = bench_memory(data, work)
+        results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
         if args.json:
@@ -370,6 +387,8 @@ def main() -> None:
 
 def _print_tables(r: dict) -> None:
     print()
+    print(f"threads {r['threads']}, load average (1/5/15 min) at start {r['load_average_at_start']}, "
+          f"at end {r['load_average_at_end']} (2 cores, shared with other engineers)")
     if "latency" in r:
         lat = r["latency"]
         print("select_action latency (batch 1, 84x84, 3 cameras; interleaved in one process)")
@@ -377,6 +396,9 @@ def _print_tables(r: dict) -> None:
             print(f"  {name:32s} p50 {lat[name]['p50_ms']:6.1f} ms   p90 {lat[name]['p90_ms']:6.1f} ms   n={lat[name]['n']}")
         print(f"  ACT p50 / MimicPlay p50 = {lat['ratio_act_over_mimicplay_p50']:.2f}   "
               f"(first MimicPlay call incl. prompt feature bank: {lat['first_call_s']:.2f} s)")
+        q = lat["quietest_burst_p50_ms"]
+        print(f"  quietest burst of {BURST} rounds: mimicplay {q['mimicplay']:.1f} ms, unfused {q['mimicplay (unfused encoders)']:.1f} ms, "
+              f"act {q['act']:.1f} ms, ratio {lat['quietest_burst_ratio_act_over_mimicplay']:.2f}")
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

@@ -189,7 +189,7 @@ def make_prompts(root: Path, **spec_kwargs) -> Path:
 TINY_PLANNER = {
     "vision_resnet_stages": 2,
     "spatial_softmax_keypoints": 8,
-    "image_feature_dim": 16,
+    "image_feature_dim": 12,  # differs from the controller's on purpose: the two must not be confused
     "mlp_hidden_dims": [32, 32],
     "gmm_modes": 3,
     "goal_horizon_min": 2,

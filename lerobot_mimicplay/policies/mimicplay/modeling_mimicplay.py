@@ -70,10 +70,12 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
         if config.use_planner:
             self.conditioning_keys = list(self.planner.image_keys)
+            self.view_feature_dim = self.planner.config.image_feature_dim
             conditioning_dim = self.planner.config.latent_plan_dim
         else:
             self.conditioning_keys = list(config.goal_image_keys)
             self.goal_encoders = nn.ModuleDict({module_key(k): self._image_encoder() for k in self.conditioning_keys})
+            self.view_feature_dim = config.image_feature_dim
             conditioning_dim = 2 * len(self.conditioning_keys) * config.image_feature_dim
 
         state_dim = config.input_features[config.state_key].shape[0]
@@ -220,7 +222,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
             self._encode_conditioning_views({k: v[i : i + ENCODE_CHUNK] for k, v in images.items()})
             for i in range(0, n, ENCODE_CHUNK)
         ]
-        return torch.cat(parts) if parts else torch.zeros(0, len(self.conditioning_keys), self.config.image_feature_dim)
+        return torch.cat(parts) if parts else torch.zeros(0, len(self.conditioning_keys), self.view_feature_dim)
 
     def _conditioning(self, current: Tensor, goal: Tensor, effector: Tensor) -> Tensor:
         """c_t from per-view features of the current (..., V, F) and goal (..., V, F) frames."""
@@ -299,7 +301,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         """Features of frames `todo`, taking images from the batch's windows where the frame is one of
         them (already decoded by the loader) and decoding the rest (goal frames) from disk."""
         if len(todo) == 0:
-            return torch.zeros(0, len(self.conditioning_keys), self.config.image_feature_dim, device=device)
+            return torch.zeros(0, len(self.conditioning_keys), self.view_feature_dim, device=device)
         first_position: dict[int, int] = {}
         for position, frame in enumerate(window_flat.tolist()):
             first_position.setdefault(frame, position)
@@ -324,7 +326,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         key = str(frames.root)
         if key not in self._caches:
             self._caches[key] = FrameFeatureCache(
-                frames.index_capacity, len(self.conditioning_keys), self.config.image_feature_dim, device
+                frames.index_capacity, len(self.conditioning_keys), self.view_feature_dim, device
             )
         return self._caches[key]
 
