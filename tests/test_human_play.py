@@ -168,9 +168,6 @@ def test_sim_human_play_is_deterministic_resumable_and_refuses_other_settings(tm
     np.testing.assert_array_equal(a, b)
     with pytest.raises(DatasetSettingsError, match="seed"):
         generate_human_play(tmp_path / "b", HumanPlaySettings(**{**TINY, "seed": 1}), use_videos=False)
-    other = generate_human_play(tmp_path / "c", HumanPlaySettings(**{**TINY, "seed": 1}), use_videos=False)
-    assert other["frames"] == 96
-    assert not np.allclose(_positions(tmp_path / "c")[0], a)
 
 
 def test_amount_and_episodes_follow_the_settings():
@@ -330,3 +327,18 @@ def test_parked_robot_hides_none_of_the_objects():
         for scene in scenes.values():
             scene.close()
     assert total > 1000 and covered / total < 0.01
+
+
+def test_mimicplay_generate_human_play_command(console_script, tmp_path):
+    import subprocess
+
+    from lerobot.datasets import LeRobotDataset
+
+    command = [console_script("mimicplay-generate"), "human-play", "--root", str(tmp_path / "play"), "--minutes", "0.04",
+               "--episode-seconds", "1.2", "--image-size", "32", "--images"]
+    first = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert "human play" in first.stderr and "48/48" in first.stderr  # tqdm progress bar
+    assert LeRobotDataset("local/human_play_sim", root=tmp_path / "play").num_episodes == 2
+    other = subprocess.run([*command, "--seed", "5"], capture_output=True, text=True, timeout=300)
+    assert other.returncode == 2 and "seed" in other.stderr

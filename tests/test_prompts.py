@@ -25,35 +25,49 @@ def test_prompt_seeds_are_disjoint_from_training_seeds():
     assert prompt_seed(1, 0, 0) not in seeds
 
 
-def test_human_prompts_for_every_task_including_unseen(tmp_path):
+def _check_human_prompts(root, names):
     from lerobot.datasets import LeRobotDataset
 
-    from lerobot_mimicplay.envs.tasks import TASK_NAMES, UNSEEN_TASKS, get_task
+    from lerobot_mimicplay.envs.tasks import get_task
 
-    settings = PromptSettings(image_size=(32, 32))
-    results = generate_prompts(tmp_path, settings, sources=("human",), use_videos=False)
-    assert [r["task"] for r in results] == list(TASK_NAMES) and not any(r.get("failed") for r in results)
-    dataset = LeRobotDataset("local/prompts_human", root=tmp_path / "human")
-    assert dataset.num_episodes == len(TASK_NAMES)
+    dataset = LeRobotDataset("local/prompts_human", root=root / "human")
+    assert dataset.num_episodes == len(names)
     episodes = dataset.meta.episodes
-    tasks = [list(t) for t in episodes["tasks"]]
-    assert tasks == [[get_task(name).description] for name in TASK_NAMES]
-    meta = json.loads((tmp_path / "human" / MIMICPLAY_META_FILE).read_text())
+    assert [list(t) for t in episodes["tasks"]] == [[get_task(name).description] for name in names]
+    meta = json.loads((root / "human" / MIMICPLAY_META_FILE).read_text())
     assert meta["kind"] == DATA_KIND_PROMPTS and meta["prompt_source"] == "human"
-    assert {r["task_name"] for r in meta["episodes"]} >= set(UNSEEN_TASKS)
+    assert [r["task_name"] for r in meta["episodes"]] == list(names)
     for record in meta["episodes"]:
         assert len(record["completed_at_frame"]) == len(get_task(record["task_name"]).subgoals)
         assert record["completed_at_frame"] == sorted(record["completed_at_frame"])  # in order
+        assert record["seed"] >= PROMPT_SEED_BASE
     # The effector moves through the task: it visits every subgoal's object, so its path is long.
     start, end = int(episodes["dataset_from_index"][0]), int(episodes["dataset_to_index"][0])
     path = np.stack([dataset[i][OBS_EFFECTOR_POSITION].numpy() for i in range(start, end)])
     assert np.linalg.norm(np.diff(path, axis=0), axis=1).sum() > 1.0
+    return dataset
 
-    # Rerun: everything present, nothing added; other settings: refused.
-    generate_prompts(tmp_path, settings, sources=("human",), use_videos=False)
-    assert LeRobotDataset("local/prompts_human", root=tmp_path / "human").num_episodes == len(TASK_NAMES)
+
+def test_human_prompts_for_trained_and_unseen_tasks_resume_and_refuse(tmp_path):
+    settings = PromptSettings(tasks=("task_1", "unseen_hard"), image_size=(32, 32))
+    results = generate_prompts(tmp_path, settings, sources=("human",), use_videos=False)
+    assert [r["task"] for r in results] == ["task_1", "unseen_hard"] and not any(r.get("failed") for r in results)
+    _check_human_prompts(tmp_path, ["task_1", "unseen_hard"])
+    # A later run with more tasks appends only the missing one; other settings are refused.
+    generate_prompts(tmp_path, PromptSettings(tasks=("task_1", "unseen_hard", "unseen_easy"), image_size=(32, 32)),
+                     sources=("human",), use_videos=False)
+    _check_human_prompts(tmp_path, ["task_1", "unseen_hard", "unseen_easy"])
     with pytest.raises(DatasetSettingsError, match="seed"):
         generate_prompts(tmp_path, PromptSettings(image_size=(32, 32), seed=3), sources=("human",), use_videos=False)
+
+
+@pytest.mark.slow
+def test_human_prompts_for_every_task(tmp_path):
+    from lerobot_mimicplay.envs.tasks import TASK_NAMES
+
+    results = generate_prompts(tmp_path, PromptSettings(image_size=(32, 32)), sources=("human",), use_videos=False)
+    assert [r["task"] for r in results] == list(TASK_NAMES) and not any(r.get("failed") for r in results)
+    _check_human_prompts(tmp_path, list(TASK_NAMES))
 
 
 def test_robot_prompt_that_fails_is_not_kept(tmp_path):
@@ -86,3 +100,17 @@ def test_unknown_source_is_refused(tmp_path):
         generate_prompts(tmp_path, PromptSettings(), sources=("dog",))
     with pytest.raises(ValueError, match="Unknown kitchen task"):
         PromptSettings(tasks=("task_9",)).task_names()
+
+
+def test_mimicplay_generate_prompts_command(console_script, tmp_path):
+    import subprocess
+
+    command = [console_script("mimicplay-generate"), "prompts", "--root", str(tmp_path), "--sources", "human",
+               "--tasks", "unseen_hard", "--image-size", "32", "--images"]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "human unseen_hard" in result.stdout
+    meta = json.loads((tmp_path / "human" / MIMICPLAY_META_FILE).read_text())
+    assert [r["task_name"] for r in meta["episodes"]] == ["unseen_hard"]
+    bad = subprocess.run([*command[:6], "--tasks", "task_9"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "Unknown kitchen task" in bad.stderr

@@ -111,7 +111,7 @@ def test_lerobot_record_records_human_play_from_two_video_files(console_script, 
 def test_lerobot_record_records_robot_demos_in_the_sim(console_script, tmp_path):
     from lerobot.datasets import LeRobotDataset
 
-    from lerobot_mimicplay.datagen.prompts import robot_prompt_features
+    from lerobot_mimicplay.datagen.dataset_io import robot_demo_features
     from lerobot_mimicplay.envs.tasks import get_task
     from lerobot_mimicplay.record.convert import convert_robot_demos
 
@@ -129,8 +129,12 @@ def test_lerobot_record_records_robot_demos_in_the_sim(console_script, tmp_path)
     summary = convert_robot_demos(recording, out, recording_repo_id="local/kitchen", use_videos=False)
     assert summary["episodes"] == 2
     demos = LeRobotDataset("local/robot_demos_recorded", root=out)
-    expected = set(robot_prompt_features(32, 32))
-    assert expected <= set(demos.meta.features)
+    # The same features, names and shapes as `mimicplay-generate robot-demos` writes.
+    expected = robot_demo_features(32, 32, use_videos=False)
+    stored = {k: v for k, v in demos.meta.features.items() if k in expected or k.startswith("observation") or k == "action"}
+    assert set(stored) == set(expected)
+    assert all(tuple(stored[k]["shape"]) == tuple(expected[k]["shape"]) and stored[k]["dtype"] == expected[k]["dtype"]
+               for k in expected)
     item = demos[0]
     assert tuple(item[OBS_ROBOT_STATE].shape) == (8,) and tuple(item[ROBOT_ACTION].shape) == (7,)
     assert tuple(item[OBS_IMAGE_WRIST].shape) == (3, 32, 32) and item["task"] == task

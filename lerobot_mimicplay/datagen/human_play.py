@@ -15,6 +15,7 @@ run is deterministic, and an interrupted run resumes at the first missing episod
 
 from __future__ import annotations
 
+import sys
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -237,7 +238,7 @@ def run_human_play(args) -> int:
                                      image_size=(args.image_size, args.image_size), speed_factor=args.speed_factor,
                                      robot=args.robot)
     except ValueError as err:
-        print(f"error: {err}")
+        print(f"error: {err}", file=sys.stderr)
         return 2
     print(f"human play: {_minutes_label(settings)} in {len(settings.episode_frames)} episodes -> {args.root}")
 
@@ -248,10 +249,10 @@ def run_human_play(args) -> int:
         summary = generate_human_play(args.root, settings, repo_id=args.repo_id, use_videos=not args.images,
                                       progress=progress)
     except (DatasetSettingsError, ValueError) as err:
-        print(f"error: {err}")
+        print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted; the episodes saved so far are kept. Run the same command again to resume.")
+        print("interrupted; the episodes saved so far are kept. Run the same command again to resume.", file=sys.stderr)
         return 130
     print(f"{summary['episodes']} episodes, {summary['frames']} frames; subgoals completed {summary['subgoals_completed']}; "
           f"{summary['distinct_transitions']} distinct transitions, untrained ones: {summary['untrained_transitions']}")

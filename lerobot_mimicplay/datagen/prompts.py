@@ -4,8 +4,9 @@ MimicPlay's controller gets its goals at test time from a prompt video of the ta
 recorded by a robot or by a human. `mimicplay-generate prompts --root DIR` writes, for every task of
 the registry (trained and unseen):
 
-- `DIR/robot/`: the scripted expert performing the task, in the robot-demo schema (three cameras,
-  state, effector, action), from seeds disjoint from any training demo (`prompt_seed`);
+- `DIR/robot/`: the scripted expert performing the task, in the robot-demo schema of
+  `mimicplay-generate robot-demos` (`dataset_io.robot_demo_features`: three cameras, state,
+  effector, action, subgoals completed), from seeds disjoint from any training demo (`prompt_seed`);
 - `DIR/human/`: the simulated hand performing the task's subgoals in order, in the human-play
   schema (two cameras, effector, validity, confidence).
 
@@ -23,6 +24,7 @@ skipped, so an interrupted run resumes.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +33,6 @@ from typing import Any
 import numpy as np
 
 from lerobot_mimicplay.constants import (
-    ACTION_DIM,
     CAMERA_LEFT,
     CAMERA_RIGHT,
     CAMERA_WRIST,
@@ -43,7 +44,6 @@ from lerobot_mimicplay.constants import (
     OBS_IMAGE_WRIST,
     OBS_ROBOT_STATE,
     ROBOT_ACTION,
-    ROBOT_STATE_DIM,
 )
 
 PROMPT_SOURCES = ("robot", "human")
@@ -80,19 +80,10 @@ def prompt_seed(base_seed: int, task_index: int, attempt: int) -> int:
 
 
 def robot_prompt_features(height: int, width: int, use_videos: bool = True) -> dict[str, dict]:
-    image = {"dtype": "video" if use_videos else "image", "shape": (height, width, 3),
-             "names": ["height", "width", "channels"]}
-    return {
-        OBS_IMAGE_LEFT: dict(image),
-        OBS_IMAGE_RIGHT: dict(image),
-        OBS_IMAGE_WRIST: dict(image),
-        OBS_ROBOT_STATE: {"dtype": "float32", "shape": (ROBOT_STATE_DIM,),
-                          "names": ["x", "y", "z", "qw", "qx", "qy", "qz", "gripper"]},
-        OBS_EFFECTOR_POSITION: {"dtype": "float32", "shape": (3,), "names": ["x", "y", "z"]},
-        OBS_EFFECTOR_VALID: {"dtype": "float32", "shape": (1,), "names": ["valid"]},
-        ROBOT_ACTION: {"dtype": "float32", "shape": (ACTION_DIM,),
-                       "names": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]},
-    }
+    """Robot prompts have exactly the robot demos' features (`datagen/dataset_io.py`)."""
+    from lerobot_mimicplay.datagen.dataset_io import robot_demo_features
+
+    return robot_demo_features(height, width, use_videos)
 
 
 def _stereo_calibration(env):
@@ -109,6 +100,7 @@ def _present_tasks(writer) -> set[str]:
 
 def record_robot_prompts(root: Path, settings: PromptSettings, use_videos: bool, tick: Callable[[], None],
                          repo_id: str) -> list[dict[str, Any]]:
+    from lerobot_mimicplay.datagen.dataset_io import SUBGOALS_COMPLETED
     from lerobot_mimicplay.datagen.expert import run_expert_episode
     from lerobot_mimicplay.datagen.human_dataset import ContractDatasetWriter
     from lerobot_mimicplay.envs.kitchen_env import CONTROL_HZ, MimicPlayKitchenEnv
@@ -139,6 +131,7 @@ def record_robot_prompts(root: Path, settings: PromptSettings, use_videos: bool,
 
                 def on_step(obs, action, info, description=description):
                     writer.add_raw_frame({
+                        SUBGOALS_COMPLETED: np.array([len(info["completed_subgoals"])], np.int64),
                         OBS_IMAGE_LEFT: obs["pixels"][CAMERA_LEFT],
                         OBS_IMAGE_RIGHT: obs["pixels"][CAMERA_RIGHT],
                         OBS_IMAGE_WRIST: obs["pixels"][CAMERA_WRIST],
@@ -300,16 +293,16 @@ def run_prompts(args) -> int:
                                    repo_id_prefix=args.repo_id_prefix,
                                    progress=lambda total: tqdm(total=total, desc="prompts", unit="prompt"))
     except (DatasetSettingsError, ValueError) as err:
-        print(f"error: {err}")
+        print(f"error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted; prompts saved so far are kept. Run the same command again to resume.")
+        print("interrupted; prompts saved so far are kept. Run the same command again to resume.", file=sys.stderr)
         return 130
     failed = [f"{r['source']}:{r['task']}" for r in results if r.get("failed")]
     for r in results:
         if not r.get("failed"):
             print(f"  {r['source']:>5} {r['task']}: {r['frames']} frames (seed {r['seed']})")
     if failed:
-        print(f"error: no successful prompt after {settings.max_attempts} attempts for {failed}")
+        print(f"error: no successful prompt after {settings.max_attempts} attempts for {failed}", file=sys.stderr)
         return 1
     return 0

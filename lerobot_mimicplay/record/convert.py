@@ -132,8 +132,8 @@ def convert_robot_demos(recording: Path, root: Path, *, repo_id: str = "local/ro
         OBS_ROBOT_STATE,
         ROBOT_ACTION,
     )
+    from lerobot_mimicplay.datagen.dataset_io import SUBGOALS_COMPLETED, robot_demo_features
     from lerobot_mimicplay.datagen.human_dataset import ContractDatasetWriter
-    from lerobot_mimicplay.datagen.prompts import robot_prompt_features
     from lerobot_mimicplay.record.kitchen_robot import (
         ACTION_NAMES,
         EFFECTOR_NAMES,
@@ -161,7 +161,7 @@ def convert_robot_demos(recording: Path, root: Path, *, repo_id: str = "local/ro
     writer = ContractDatasetWriter(root, repo_id=repo_id, fps=int(dataset.meta.fps), image_size=shape[:2],
                                    calibration=calibration, source="lerobot-record", settings={"keep_after_success": keep_after_success},
                                    use_videos=use_videos, kind=DATA_KIND_ROBOT_DEMOS,
-                                   features=robot_prompt_features(shape[0], shape[1], use_videos))
+                                   features=robot_demo_features(shape[0], shape[1], use_videos))
     done = {(r.get("recording"), r.get("recording_episode")) for r in writer.meta.get("episodes", [])}
     summary = {"episodes": 0, "frames": 0, "successful": 0, "skipped_already_converted": 0}
     try:
@@ -187,6 +187,7 @@ def convert_robot_demos(recording: Path, root: Path, *, repo_id: str = "local/ro
                     OBS_EFFECTOR_POSITION: np.array([s[column[n]] for n in EFFECTOR_NAMES], np.float32),
                     OBS_EFFECTOR_VALID: np.ones(1, np.float32),
                     ROBOT_ACTION: episode_actions[row - start].astype(np.float32),
+                    SUBGOALS_COMPLETED: np.array([int(s[column["num_completed_subgoals"]])], np.int64),
                     "task": task,
                 })
             completed = int(state[end - 1, column["num_completed_subgoals"]])

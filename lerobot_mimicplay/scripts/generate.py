@@ -15,6 +15,9 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from lerobot_mimicplay.datagen.human_play import add_human_play_arguments, run_human_play
+from lerobot_mimicplay.datagen.prompts import add_prompts_arguments, run_prompts
+
 
 @dataclass(frozen=True)
 class Subcommand:
@@ -87,6 +90,11 @@ SUBCOMMANDS: dict[str, Subcommand] = {
     "robot-demos": Subcommand(
         "scripted robot demonstrations in the sim kitchen (kind robot_demos)", add_robot_demo_arguments, run_robot_demos
     ),
+    # Issue 4 (datagen/human_play.py, datagen/prompts.py).
+    "human-play": Subcommand("simulated human play in the sim kitchen (kind human_play)",
+                             add_human_play_arguments, run_human_play),
+    "prompts": Subcommand("a robot and a human prompt video for every task (kind prompts)",
+                          add_prompts_arguments, run_prompts),
 }
 
 
