@@ -223,3 +223,20 @@ def test_paper_size_planner_shapes():
     assert feats.shape == (2, 2, 64) and plan.shape == (2, 400)
     assert params.means.shape == (2, 5, 30) and params.logits.shape == (2, 5)
     assert torch.all(params.stds >= 1e-4)
+
+
+def test_single_sample_batch_skips_the_kl_instead_of_failing(human_play_root, robot_demos_root):
+    """lerobot-train keeps the last, possibly single-sample batch of an epoch (drop_last=False)."""
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root, kl_weight=10.0, kl_robot_dataset_root=str(robot_demos_root))
+    batch = training_batch(policy, human_play_root, batch_size=1)
+    loss, info = policy(batch)
+    assert torch.isfinite(loss) and info["kl"] == 0.0
+
+
+def test_kl_dataset_of_another_image_size_is_a_clear_error(human_play_root, tmp_path):
+    robot = make_robot_demos(tmp_path / "big", episodes=1, frames_per_episode=8, image_size=40)
+    policy = tiny_planner_policy(human_play_root, kl_weight=10.0, kl_robot_dataset_root=str(robot))
+    batch = training_batch(policy, human_play_root, batch_size=2)
+    with pytest.raises(ValueError, match="same image size"):
+        policy(batch)

@@ -374,9 +374,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
             episode = library.episode_for(task)
             path, valid = library.effector_path(episode)
             progress = PromptProgress(
-                path, valid, cfg.prompt_mode, cfg.prompt_goal_gap, cfg.prompt_search_window, cfg.prompt_max_wait
+                path, valid, cfg.prompt_mode, cfg.prompt_goal_gap, cfg.prompt_search_window, cfg.prompt_max_wait, episode
             )
-            progress.episode = episode  # type: ignore[attr-defined]
             self._progress[env] = (task, progress)
         return self._progress[env][1]
 
@@ -417,7 +416,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         goal_rows = []
         for env, task in enumerate(tasks):
             progress = self._progress_for(env, task)
-            bank = self._prompt_bank(progress.episode, state.device)  # type: ignore[attr-defined]
+            bank = self._prompt_bank(progress.episode, state.device)
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
         goal = torch.stack(goal_rows)
         current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys})

@@ -116,6 +116,7 @@ class PromptProgress:
     goal_gap: int = 100
     search_window: int = 30
     max_wait: int = 5
+    episode: int = -1  # the prompt dataset's episode this progress is in
     progress: int = 0
     waited: int = 0
     steps: int = 0

@@ -193,6 +193,14 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
             raise ValueError(
                 f"KL robot dataset '{self.config.kl_robot_dataset_root}' lacks the planner's cameras {missing}."
             )
+        for key in self.config.image_keys:
+            robot_hw = tuple(self._kl_frames.meta.features[key]["shape"][:2])
+            human_hw = tuple(self.config.input_features[key].shape[-2:])
+            if robot_hw != human_hw:
+                raise ValueError(
+                    f"KL robot dataset '{self.config.kl_robot_dataset_root}' has {key} frames of size {robot_hw}, the "
+                    f"training data {human_hw}: generate both at the same image size."
+                )
         return self._kl_frames
 
     # ------------------------------------------------------------------------------------ training
@@ -249,7 +257,7 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
         trajectory_loss = (per_sample * weight).sum() / weight.sum().clamp(min=1)
 
         kl = torch.zeros((), device=device)
-        if robot_index is not None:
+        if robot_index is not None and batch_size >= 2:  # a last, single-sample batch has no variance
             kl = torch.stack([domain_feature_kl(r, h) for r, h in zip(robot_feats, current_feats)]).mean()
         loss = trajectory_loss + cfg.kl_weight * kl
         info = {
