@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from lerobot_mimicplay.hand_tracking.calibration import StereoCalibration, check_image_size
 from lerobot_mimicplay.hand_tracking.detectors import HandDetector
