@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
 from lerobot_mimicplay.hand_tracking.calibration import StereoCalibration, check_image_size
 from lerobot_mimicplay.hand_tracking.detectors import HandDetector
 from lerobot_mimicplay.hand_tracking.overlay import overlay_frame
