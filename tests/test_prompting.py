@@ -117,6 +117,20 @@ def test_each_env_follows_the_prompt_of_its_task_and_replans_every_step(policy, 
         torch.testing.assert_close(calls[-1][env], expected, rtol=1e-4, atol=1e-4)
 
 
+def test_prompts_can_be_encoded_before_the_episode(policy, robot_demos_root):
+    policy.prepare_prompts(["task_1", "task_3"])
+    assert set(policy._prompt_banks) == {0, 2}
+    bank = policy._prompt_banks[2]
+    assert bank.shape[1:] == (2, policy.view_feature_dim)
+    batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
+    obs = observation_from_window(batch)
+    obs["task"] = ["task_3"]
+    policy.select_action(obs)
+    assert policy._prompt_banks[2] is bank  # reused, not recomputed
+    with pytest.raises(UnknownTaskError):
+        policy.prepare_prompts(["task_9"])
+
+
 def test_reset_clears_the_prompt_state(policy, robot_demos_root):
     batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
     obs = observation_from_window(batch)

@@ -366,6 +366,17 @@ class MimicPlayPolicy(PreTrainedPolicy):
             self._prompt_banks[episode] = self._encode_many({k: v.to(device) for k, v in images.items()})
         return self._prompt_banks[episode]
 
+    @torch.no_grad()
+    def prepare_prompts(self, tasks: list[str]) -> None:
+        """Encode the prompt videos of `tasks` now (otherwise done at a task's first step, which then
+        takes ~1 s per 100 prompt frames on a CPU): call before a real-robot episode starts."""
+        self.eval()
+        self._ensure_fused()
+        device = next(self.parameters()).device
+        library = self._prompt_library()
+        for task in tasks:
+            self._prompt_bank(library.episode_for(task), device)
+
     def _progress_for(self, env: int, task: str) -> PromptProgress:
         current = self._progress.get(env)
         if current is None or current[0] != task:
