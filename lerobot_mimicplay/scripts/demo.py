@@ -35,14 +35,15 @@ class DemoSettings:
     """The embedded default, sized to finish within ~20 minutes on 2 CPU cores."""
 
     out: Path
-    demos_per_task: int = 3
+    demos_per_task: int = 2
+    workers: int = 2
     human_play_minutes: float = 1.0
     image_size: int = 64
     planner_steps: int = 150
     controller_steps: int = 150
     batch_size: int = 8
     eval_episodes: int = 1
-    episode_length: int = 400
+    episode_length: int = 1000  # expert demos take ~200 steps per subgoal at 20 Hz
     seed: int = 0
 
     @property
@@ -110,6 +111,7 @@ def build_stages() -> list[Stage]:
             lambda s: [
                 _script("mimicplay-generate"), "robot-demos", "--root", str(s.robot_root), "--tasks", TASKS,
                 "--episodes-per-task", str(s.demos_per_task), "--seed", str(s.seed), "--image-size", str(s.image_size),
+                "--workers", str(s.workers),
             ],
             generate_subcommand="robot-demos",
         ),
@@ -126,7 +128,7 @@ def build_stages() -> list[Stage]:
         Stage(
             "video prompts",
             ("lerobot_mimicplay.datagen.prompts",),
-            lambda s: s.prompts_root / "meta" / "info.json",
+            lambda s: s.prompts_root / "robot" / "meta" / "info.json",
             lambda s: [
                 _script("mimicplay-generate"), "prompts", "--root", str(s.prompts_root), "--tasks", TASKS,
                 "--seed", str(s.seed + 1000), "--image-size", str(s.image_size),
@@ -152,7 +154,7 @@ def build_stages() -> list[Stage]:
             lambda s: [
                 _script("lerobot-train"), "--policy.type=mimicplay", "--dataset.repo_id=local/robot_demos",
                 f"--dataset.root={s.robot_root}", f"--policy.planner_path={_trained_model(s.planner_dir)}",
-                f"--policy.prompt_dataset_root={s.prompts_root}",
+                f"--policy.prompt_dataset_root={s.prompts_root / 'robot'}",
                 f"--steps={s.controller_steps}", f"--batch_size={s.batch_size}", f"--save_freq={s.controller_steps}",
                 f"--output_dir={s.controller_dir}", "--log_freq=25", f"--seed={s.seed}", *train_common,
             ],
