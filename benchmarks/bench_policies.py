@@ -100,13 +100,17 @@ def _act_policy():
 
 
 # ----------------------------------------------------------------------------------- 1. latency
-def bench_latency(data: dict[str, Path], work: Path, calls: int) -> dict:
+def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bool) -> dict:
     planner_folder = work / "planner_paper"
     _paper_planner(data["human"], data["robot"], planner_folder)
     mimicplay = _paper_controller(data["robot"], planner_folder, data["prompts"]).eval()
-    unfused = _paper_controller(data["robot"], planner_folder, data["prompts"], use_fused_encoders_at_inference=False)
-    unfused.load_state_dict(mimicplay.state_dict())
-    unfused.eval()
+    variants = {"mimicplay": mimicplay}
+    for label, acceleration in (("mimicplay (no acceleration)", "none"), ("mimicplay (compiled)", "compile")):
+        if acceleration == "compile" and not compile_too:
+            continue
+        policy = _paper_controller(data["robot"], planner_folder, data["prompts"], inference_acceleration=acceleration)
+        policy.load_state_dict(mimicplay.state_dict())
+        variants[label] = policy.eval()
     act = _act_policy()
 
     g = torch.Generator().manual_seed(0)
@@ -116,17 +120,18 @@ def bench_latency(data: dict[str, Path], work: Path, calls: int) -> dict:
     obs["task"] = ["task_1"]
     act_obs = {k: v for k, v in obs.items() if k != "task" and k != "observation.effector_position"}
 
+    first_call_s = {}
     with torch.inference_mode():
-        first = time.perf_counter()
-        mimicplay.select_action(obs)  # builds the prompt's feature bank and the fused encoders
-        first_call_s = time.perf_counter() - first
-        unfused.select_action(obs)
+        for label, policy in variants.items():
+            first = time.perf_counter()
+            policy.select_action(obs)  # prompt feature bank, fused copies / compilation
+            first_call_s[label] = time.perf_counter() - first
         for _ in range(5):
             act.select_action(act_obs)
-            mimicplay.select_action(obs)
-            unfused.select_action(obs)
-        names = ("mimicplay", "act", "mimicplay (unfused encoders)")
-        runs = {"mimicplay": (mimicplay, obs), "act": (act, act_obs), "mimicplay (unfused encoders)": (unfused, obs)}
+            for policy in variants.values():
+                policy.select_action(obs)
+        names = ("act", *variants)
+        runs = {"act": (act, act_obs), **{label: (policy, obs) for label, policy in variants.items()}}
         times: dict[str, list[float]] = {name: [] for name in names}
         for _ in range(calls):
             for name in names:  # interleaved: every policy sees the same machine load
@@ -144,6 +149,8 @@ def bench_latency(data: dict[str, Path], work: Path, calls: int) -> dict:
     quietest = min(bursts, key=lambda b: b["act"] + b["mimicplay"])
     result["quietest_burst_p50_ms"] = quietest
     result["quietest_burst_ratio_act_over_mimicplay"] = quietest["act"] / quietest["mimicplay"]
+    if "mimicplay (compiled)" in result:
+        result["ratio_act_over_compiled_p50"] = result["act"]["p50_ms"] / result["mimicplay (compiled)"]["p50_ms"]
     result["first_call_s"] = first_call_s
     result["params_M"] = {
         "mimicplay": sum(p.numel() for p in mimicplay.parameters()) / 1e6,
@@ -359,9 +366,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=60, help="frames per robot episode")
     parser.add_argument("--images", action="store_true", help="store frames as PNG instead of video")
     parser.add_argument("--json", type=Path, help="also write the results here")
+    parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
     parts = args.only or ["latency", "training", "loading", "memory"]
+
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
     try:
@@ -369,7 +378,7 @@ def main() -> None:
         results = {"threads": torch.get_num_threads(), "torch": torch.__version__,
                    "load_average_at_start": list(os.getloadavg())}
         if "latency" in parts:
-            results["latency"] = bench_latency(data, work, args.calls)
+            results["latency"] = bench_latency(data, work, args.calls, compile_too=not args.no_compile)
         if "training" in parts:
             results["training"] = bench_training(data, work, args.train_steps, args.batch_size)
         if "loading" in parts:
@@ -392,13 +401,13 @@ def _print_tables(r: dict) -> None:
     if "latency" in r:
         lat = r["latency"]
         print("select_action latency (batch 1, 84x84, 3 cameras; interleaved in one process)")
-        for name in ("mimicplay", "mimicplay (unfused encoders)", "act"):
-            print(f"  {name:32s} p50 {lat[name]['p50_ms']:6.1f} ms   p90 {lat[name]['p90_ms']:6.1f} ms   n={lat[name]['n']}")
-        print(f"  ACT p50 / MimicPlay p50 = {lat['ratio_act_over_mimicplay_p50']:.2f}   "
-              f"(first MimicPlay call incl. prompt feature bank: {lat['first_call_s']:.2f} s)")
         q = lat["quietest_burst_p50_ms"]
-        print(f"  quietest burst of {BURST} rounds: mimicplay {q['mimicplay']:.1f} ms, unfused {q['mimicplay (unfused encoders)']:.1f} ms, "
-              f"act {q['act']:.1f} ms, ratio {lat['quietest_burst_ratio_act_over_mimicplay']:.2f}")
+        for name in q:
+            first = lat["first_call_s"].get(name)
+            print(f"  {name:30s} p50 {lat[name]['p50_ms']:6.1f} ms  p90 {lat[name]['p90_ms']:6.1f} ms  "
+                  f"quietest-burst p50 {q[name]:6.1f} ms" + (f"  first call {first:.1f} s" if first else ""))
+        print(f"  ACT p50 / MimicPlay p50 = {lat['ratio_act_over_mimicplay_p50']:.2f} "
+              f"(quietest burst {lat['quietest_burst_ratio_act_over_mimicplay']:.2f}); n = {lat['act']['n']} calls each")
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

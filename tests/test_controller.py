@@ -186,13 +186,14 @@ def test_fused_inference_encoders_match_the_trained_ones(controller, robot_demos
     batch = training_batch(controller, robot_demos_root, batch_size=2, seed=2)
     obs = observation_from_window(batch)
     controller.eval()
-    controller.config.use_fused_encoders_at_inference = False
+    controller.config.inference_acceleration = "none"
     plain = controller.select_action(obs)
     controller.reset()
-    controller.config.use_fused_encoders_at_inference = True
+    controller.config.inference_acceleration = "fused"
     controller._invalidate_inference_state()
     fused = controller.select_action(obs)
     torch.testing.assert_close(fused, plain, rtol=1e-3, atol=1e-3)
+    assert controller._stand_ins["infer"]["wrist"] is not controller.wrist_encoder
 
 
 def test_step_decay_schedule():
@@ -235,3 +236,20 @@ def test_last_position_shortcut_equals_the_full_transformer():
     changed = tokens.clone()
     changed[:, -1] += 1.0
     torch.testing.assert_close(transformer(changed)[:, :-1], full[:, :-1])
+
+
+@pytest.mark.slow
+def test_compiled_inference_matches_the_trained_modules(controller, robot_demos_root):
+    """`inference_acceleration=compile` (TorchInductor) acts like the plain modules (slow: compiles)."""
+    batch = training_batch(controller, robot_demos_root, batch_size=1, seed=2)
+    obs = observation_from_window(batch)
+    controller.eval()
+    controller.config.inference_acceleration = "none"
+    plain = [controller.select_action(obs) for _ in range(3)]
+    controller.reset()
+    controller.config.inference_acceleration = "compile"
+    controller._invalidate_inference_state()
+    with torch.inference_mode():
+        compiled = [controller.select_action(obs) for _ in range(3)]
+    for a, b in zip(compiled, plain):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-3)

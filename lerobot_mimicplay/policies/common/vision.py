@@ -89,14 +89,52 @@ class ImageEncoder(nn.Module):
         return self.project(self.pool(self.trunk(x)))
 
 
-def fused_inference_copy(encoder: ImageEncoder) -> ImageEncoder:
-    """A copy of `encoder` for inference with BatchNorm folded into the preceding convolutions and
-    channels-last memory layout: same outputs (up to float rounding), ~10-15% less latency on CPU.
-    """
+INFERENCE_ACCELERATIONS = ("none", "fused", "compile")
+
+
+class _ChannelsLast(nn.Module):
+    """Feeds channels-last images to a module prepared for that layout."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module = module
+
+    def forward(self, images: Tensor) -> Tensor:
+        return self.module(images.contiguous(memory_format=torch.channels_last))
+
+
+def fused_inference_copy(encoder: ImageEncoder) -> nn.Module:
+    """A frozen copy of `encoder` for gradient-free use, with BatchNorm folded into the preceding
+    convolutions and channels-last layout: same outputs (to float rounding), ~15-25% less latency
+    on CPU at batch 1. The trained encoder is untouched."""
     from torch.fx.experimental.optimization import fuse
 
     fused = copy.deepcopy(encoder).eval()
     fused.trunk = fuse(fused.trunk)
     for parameter in fused.parameters():
         parameter.requires_grad_(False)
-    return fused.to(memory_format=torch.channels_last)
+    return _ChannelsLast(fused.to(memory_format=torch.channels_last))
+
+
+def compiled_inference_copy(module: nn.Module) -> nn.Module:
+    """A frozen copy compiled with TorchInductor with weight freezing (constant-folds BatchNorm,
+    fuses convolution epilogues). Compiles on its first call (tens of seconds per module on a
+    2-core CPU; needs a C++ compiler), and again if the input shape changes."""
+    import torch._inductor.config as inductor_config
+
+    inductor_config.freezing = True  # global inductor setting; only affects gradient-free graphs
+    frozen = copy.deepcopy(module).eval()
+    for parameter in frozen.parameters():
+        parameter.requires_grad_(False)
+    return torch.compile(frozen, dynamic=False)
+
+
+def inference_copy(module: nn.Module, acceleration: str) -> nn.Module:
+    """The gradient-free stand-in for `module` under `acceleration` (none | fused | compile)."""
+    if acceleration not in INFERENCE_ACCELERATIONS:
+        raise ValueError(f"inference_acceleration must be one of {INFERENCE_ACCELERATIONS}, got '{acceleration}'.")
+    if acceleration == "compile":
+        return compiled_inference_copy(module)
+    if acceleration == "fused" and isinstance(module, ImageEncoder):
+        return fused_inference_copy(module)
+    return module

@@ -35,6 +35,7 @@ from lerobot_mimicplay.constants import (
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
 ACTION_SELECTION = ("mode", "sample")
+INFERENCE_ACCELERATIONS = ("none", "fused", "compile")  # mirrors common/vision.py (kept import-light)
 
 
 @LRSchedulerConfig.register_subclass("mimicplay_step_decay")
@@ -118,7 +119,11 @@ class MimicPlayConfig(PreTrainedConfig):
     prompt_goal_gap: int = 200
     prompt_search_window: int = 30
     prompt_max_wait: int = 5
-    use_fused_encoders_at_inference: bool = True
+    # Gradient-free encoders (docs/policies.md, "Speed"): "fused" folds BatchNorm into the
+    # convolutions (default; also used for the frozen planner in training), "compile" compiles the
+    # encoders and the transformer with TorchInductor for select_action (faster, but compiles for
+    # tens of seconds per module on the first call), "none" runs the trained modules as they are.
+    inference_acceleration: str = "fused"
 
     video_backend: str | None = None
 
@@ -155,6 +160,7 @@ class MimicPlayConfig(PreTrainedConfig):
             ("planner_feature_reuse", self.planner_feature_reuse, PLANNER_FEATURE_REUSE),
             ("prompt_mode", self.prompt_mode, PROMPT_MODES),
             ("action_selection", self.action_selection, ACTION_SELECTION),
+            ("inference_acceleration", self.inference_acceleration, INFERENCE_ACCELERATIONS),
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got '{value}'.")

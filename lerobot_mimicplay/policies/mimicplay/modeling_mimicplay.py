@@ -34,7 +34,7 @@ from lerobot_mimicplay.policies.common.gmm import (
     mixture_most_likely_mean,
     mixture_sample,
 )
-from lerobot_mimicplay.policies.common.vision import ImageEncoder, fused_inference_copy
+from lerobot_mimicplay.policies.common.vision import ImageEncoder, inference_copy
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import LatentPlanner, mlp, module_key
 
 from .configuration_mimicplay import MimicPlayConfig
@@ -102,7 +102,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self._caches: dict[str, FrameFeatureCache] = {}
         self._prompts: PromptLibrary | None = None
         self._prompt_banks: dict[int, Tensor] = {}
-        self._fused: dict[str, nn.Module] | None = None
+        # Gradient-free stand-ins of the encoders (and transformer), per purpose: "train" (the frozen
+        # planner's encoders during stage-2 training) and "infer" (select_action).
+        self._stand_ins: dict[str, dict[str, nn.Module]] = {}
         self.reset()
         if dataset_meta is not None:
             self.attach_dataset(dataset_meta.root, dataset_meta.repo_id)
@@ -169,10 +171,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         return result
 
     def _invalidate_inference_state(self) -> None:
-        self._fused = None
+        self._stand_ins = {}
         self._prompt_banks = {}
-        if self.planner is not None:
-            self.planner.use_fused_encoders(False)
 
     def reset(self) -> None:
         """Start of an episode: forget the token history and the prompt progress of every env."""
@@ -199,27 +199,41 @@ class MimicPlayPolicy(PreTrainedPolicy):
         return self._train_frames
 
     # -------------------------------------------------------------------------------- features
-    def _encode_conditioning_views(self, images: dict[str, Tensor]) -> Tensor:
+    def _stand_ins_for(self, purpose: str) -> dict[str, nn.Module] | None:
+        """Gradient-free encoder copies: for training the frozen planner's (fused unless
+        acceleration is "none"); for inference every encoder and the transformer, as configured."""
+        acceleration = self.config.inference_acceleration
+        if purpose == "train":
+            if self.planner is None or acceleration == "none":
+                return None
+            acceleration = "fused"  # compiled graphs would recompile for every batch's frame count
+        if purpose not in self._stand_ins:
+            if self.planner is not None:
+                stand_ins = self.planner.stand_in_encoders(acceleration)
+            else:
+                stand_ins = {k: inference_copy(self.goal_encoders[module_key(k)], acceleration) for k in self.conditioning_keys}
+            if purpose == "infer":
+                stand_ins["wrist"] = inference_copy(self.wrist_encoder, acceleration)
+                stand_ins["transformer"] = (
+                    inference_copy(self.transformer, acceleration) if acceleration == "compile" else self.transformer
+                )
+            self._stand_ins[purpose] = stand_ins
+        return self._stand_ins[purpose]
+
+    def _encode_conditioning_views(self, images: dict[str, Tensor], purpose: str = "train") -> Tensor:
         """{view: (N, 3, H, W)} -> (N, V, F) with the planner's (frozen) or GC-BC's encoders."""
+        stand_ins = None if torch.is_grad_enabled() else self._stand_ins_for(purpose)
         if self.planner is not None:
-            return self.planner.encode(images)
-        if self._fused is not None and not torch.is_grad_enabled():
-            return torch.stack(
-                [self._fused[k](images[k].contiguous(memory_format=torch.channels_last)) for k in self.conditioning_keys],
-                dim=-2,
-            )
+            return self.planner.encode(images, stand_ins)
+        if stand_ins is not None:
+            return torch.stack([stand_ins[k](images[k]) for k in self.conditioning_keys], dim=-2)
         return torch.stack([self.goal_encoders[module_key(k)](images[k]) for k in self.conditioning_keys], dim=-2)
 
-    def _encode_wrist(self, images: Tensor) -> Tensor:
-        if self._fused is not None and not torch.is_grad_enabled():
-            return self._fused["wrist"](images.contiguous(memory_format=torch.channels_last))
-        return self.wrist_encoder(images)
-
     @torch.no_grad()
-    def _encode_many(self, images: dict[str, Tensor]) -> Tensor:
+    def _encode_many(self, images: dict[str, Tensor], purpose: str = "train") -> Tensor:
         n = len(next(iter(images.values())))
         parts = [
-            self._encode_conditioning_views({k: v[i : i + ENCODE_CHUNK] for k, v in images.items()})
+            self._encode_conditioning_views({k: v[i : i + ENCODE_CHUNK] for k, v in images.items()}, purpose)
             for i in range(0, n, ENCODE_CHUNK)
         ]
         return torch.cat(parts) if parts else torch.zeros(0, len(self.conditioning_keys), self.view_feature_dim)
@@ -363,7 +377,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
                         f"Prompt '{library.root}' has {key} frames of size {tuple(frames.shape[-2:])}, but the policy was "
                         f"trained on {expected}: record the prompt at the training resolution."
                     )
-            self._prompt_banks[episode] = self._encode_many({k: v.to(device) for k, v in images.items()})
+            # Encoded with the training-time stand-ins: a prompt bank is encoded in chunks whose size
+            # varies, which compiled graphs would keep recompiling for (fused and plain agree).
+            self._prompt_banks[episode] = self._encode_many({k: v.to(device) for k, v in images.items()}, "train")
         return self._prompt_banks[episode]
 
     @torch.no_grad()
@@ -371,7 +387,6 @@ class MimicPlayPolicy(PreTrainedPolicy):
         """Encode the prompt videos of `tasks` now (otherwise done at a task's first step, which then
         takes ~1 s per 100 prompt frames on a CPU): call before a real-robot episode starts."""
         self.eval()
-        self._ensure_fused()
         device = next(self.parameters()).device
         library = self._prompt_library()
         for task in tasks:
@@ -395,23 +410,13 @@ class MimicPlayPolicy(PreTrainedPolicy):
         entry = self._progress.get(env)
         return entry[1] if entry else None
 
-    def _ensure_fused(self) -> None:
-        if self._fused is not None or not self.config.use_fused_encoders_at_inference:
-            return
-        fused = {"wrist": fused_inference_copy(self.wrist_encoder)}
-        if self.planner is not None:
-            self.planner.use_fused_encoders(True)
-        else:
-            fused.update({k: fused_inference_copy(self.goal_encoders[module_key(k)]) for k in self.conditioning_keys})
-        self._fused = fused
-
     @torch.no_grad()
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """One action per env for the current observation; replans with the prompt every step."""
         cfg = self.config
         if self.training:
             raise RuntimeError("select_action runs in eval mode: call policy.eval() first.")
-        self._ensure_fused()
+        stand_ins = self._stand_ins_for("infer")
         state = batch[cfg.state_key]
         n = state.shape[0]
         tasks = batch.get("task")
@@ -430,15 +435,15 @@ class MimicPlayPolicy(PreTrainedPolicy):
             bank = self._prompt_bank(progress.episode, state.device)
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
         goal = torch.stack(goal_rows)
-        current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys})
+        current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys}, "infer")
         conditioning = self._conditioning(current, goal, effector)
-        token = self._tokens(self._encode_wrist(batch[cfg.wrist_image_key]), state, conditioning)
+        token = self._tokens(stand_ins["wrist"](batch[cfg.wrist_image_key]), state, conditioning)
         if self._history is None or self._history[0].shape[0] != n:
             # Pad like LeRobot pads training windows at an episode start: copies of the first step.
             self._history = deque([token] * cfg.context_length, maxlen=cfg.context_length)
         else:
             self._history.append(token)
-        hidden = self.transformer(torch.stack(list(self._history), dim=1), last_only=True)[:, -1]
+        hidden = stand_ins["transformer"](torch.stack(list(self._history), dim=1), last_only=True)[:, -1]
         params = self.action_head(self.head(hidden))
         if cfg.action_selection == "sample":
             return mixture_sample(params)

@@ -28,7 +28,7 @@ from lerobot_mimicplay.policies.common.gmm import (
     mixture_most_likely_mean,
 )
 from lerobot_mimicplay.policies.common.kl import domain_feature_kl
-from lerobot_mimicplay.policies.common.vision import ImageEncoder, fused_inference_copy
+from lerobot_mimicplay.policies.common.vision import ImageEncoder, inference_copy
 
 from .configuration_mimicplay_planner import MimicPlayPlannerConfig
 
@@ -79,25 +79,22 @@ class LatentPlanner(nn.Module):
             )
         else:
             self.head = nn.Linear(config.latent_plan_dim, config.trajectory_dim)
-        self._fused: dict[str, nn.Module] | None = None
 
     # ------------------------------------------------------------------------------------ encoders
-    def encode_view(self, key: str, images: Tensor) -> Tensor:
-        """(N, 3, H, W) -> (N, F) with the encoder of view `key`."""
-        if self._fused is not None and not torch.is_grad_enabled():
-            return self._fused[key](images.contiguous(memory_format=torch.channels_last))
+    def encode_view(self, key: str, images: Tensor, stand_ins: dict[str, nn.Module] | None = None) -> Tensor:
+        """(N, 3, H, W) -> (N, F) with the encoder of view `key`, or with its gradient-free stand-in
+        (fused / compiled copy, see common/vision.py) when one is given and no gradient is needed."""
+        if stand_ins is not None and not torch.is_grad_enabled():
+            return stand_ins[key](images)
         return self.encoders[module_key(key)](images)
 
-    def encode(self, images: dict[str, Tensor]) -> Tensor:
+    def encode(self, images: dict[str, Tensor], stand_ins: dict[str, nn.Module] | None = None) -> Tensor:
         """{view: (N, 3, H, W)} -> (N, V, F), views in `image_keys` order."""
-        return torch.stack([self.encode_view(key, images[key]) for key in self.image_keys], dim=-2)
+        return torch.stack([self.encode_view(key, images[key], stand_ins) for key in self.image_keys], dim=-2)
 
-    def use_fused_encoders(self, enabled: bool = True) -> None:
-        """Inference only: encoders with BatchNorm folded into the convolutions (faster on CPU).
-        Rebuilt from the current weights each time it is enabled; the trained weights are untouched."""
-        self._fused = (
-            {key: fused_inference_copy(self.encoders[module_key(key)]) for key in self.image_keys} if enabled else None
-        )
+    def stand_in_encoders(self, acceleration: str) -> dict[str, nn.Module]:
+        """Gradient-free copies of the view encoders built from the current weights."""
+        return {key: inference_copy(self.encoders[module_key(key)], acceleration) for key in self.image_keys}
 
     # --------------------------------------------------------------------------------------- plans
     def plan(self, current: Tensor, goal: Tensor, effector: Tensor) -> Tensor:
