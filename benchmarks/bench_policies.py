@@ -250,7 +250,10 @@ def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: in
 
 # ------------------------------------------------------------------------------ 3. data loading
 def bench_loading(data: dict[str, Path], samples: int) -> dict:
-    """ms per sample to get (current frames, goal frames, 10-point trajectory) for the planner."""
+    """ms per sample to get what the planner trains on: current frames (2 views), a goal frame H
+    ahead (2 views) and the 10-point future trajectory, for the design used here and for the
+    alternative of carrying the trajectory through LeRobot's delta indices. No offset list can
+    express a random H, so the goal frame is read by the policy in both."""
     from lerobot.datasets import LeRobotDataset
 
     from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices
@@ -258,43 +261,40 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
     root = data["human"]
     keys = ("observation.images.left", "observation.images.right")
     g = torch.Generator().manual_seed(0)
-
     current_only = LeRobotDataset("local/human_play", root=root, return_uint8=True)
     frames = DatasetFrames(root, lowdim_keys=("observation.effector_position", "observation.effector_valid"))
-    n = len(current_only)
-    picks = torch.randint(0, n, (samples,), generator=g).tolist()
-
-    start = time.perf_counter()
-    for i in picks:
-        item = current_only[i]
-        index = item["index"].reshape(1)
-        _, end = frames.episode_bounds(item["episode_index"].reshape(1))
-        goal = sample_goal_indices(index, end, 20, 60)
-        for key in keys:
-            frames.images(key, goal)
-        traj, _ = future_indices(index, end, 10, 1)
-        frames.lowdim("observation.effector_position", traj)
-    ours_ms = (time.perf_counter() - start) * 1000 / samples
-
-    start = time.perf_counter()
-    for i in picks:
-        current_only[i]
-    loader_only_ms = (time.perf_counter() - start) * 1000 / samples
-
+    picks = torch.randint(0, len(current_only), (samples,), generator=g).tolist()
     fps = current_only.meta.fps
-    deltas = [i / fps for i in range(0, 11)]  # trajectory through delta indices: every camera at 11 offsets
     delta_keys = [k for k in current_only.meta.features if k.startswith("observation.")]
-    naive = LeRobotDataset("local/human_play", root=root, return_uint8=True,
-                           delta_timestamps={k: deltas for k in delta_keys})
-    start = time.perf_counter()
-    for i in picks:
-        naive[i]
-    naive_ms = (time.perf_counter() - start) * 1000 / samples
+    with_trajectory = LeRobotDataset(
+        "local/human_play", root=root, return_uint8=True,
+        delta_timestamps={k: [i / fps for i in range(11)] for k in delta_keys},
+    )
+
+    def per_sample_ms(fn) -> float:
+        start = time.perf_counter()
+        for i in picks:
+            fn(i)
+        return (time.perf_counter() - start) * 1000 / samples
+
+    def goal(item) -> None:
+        _, end = frames.episode_bounds(item["episode_index"].reshape(1))
+        target = sample_goal_indices(item["index"].reshape(1), end, 20, 60)
+        for key in keys:
+            frames.images(key, target)
+
+    def trajectory(item) -> None:
+        _, end = frames.episode_bounds(item["episode_index"].reshape(1))
+        index, _ = future_indices(item["index"].reshape(1), end, 10, 1)
+        frames.lowdim("observation.effector_position", index)
+
+    items = {i: current_only[i] for i in picks}
     return {
         "storage": "video" if current_only.meta.video_keys else "image",
-        "lerobot_current_frame_only_ms": loader_only_ms,
-        "ours_current_plus_goal_plus_trajectory_ms": ours_ms,
-        "delta_indices_0_to_10_ms_(trajectory_only_no_goal)": naive_ms,
+        "loader_current_frame_ms": per_sample_ms(lambda i: current_only[i]),
+        "policy_goal_frames_ms": per_sample_ms(lambda i: goal(items[i])),
+        "policy_trajectory_gather_ms": per_sample_ms(lambda i: trajectory(items[i])),
+        "loader_with_trajectory_delta_indices_ms": per_sample_ms(lambda i: with_trajectory[i]),
     }
 
 
@@ -418,8 +418,13 @@ def _print_tables(r: dict) -> None:
         print(f"  speed-up cache vs none: {tr['speedup_cache_vs_none']:.2f}x   batch vs none: {tr['speedup_batch_vs_none']:.2f}x"
               f"   (cache warm-up pass: {tr['cache_warmup']['seconds']:.1f} s for {tr['cache_warmup']['frames']} frames)")
     if "loading" in r:
-        print(f"data loading per sample ({r['loading']['storage']} storage): " + ", ".join(
-            f"{k} {v:.1f}" for k, v in r["loading"].items() if k != "storage"))
+        ld = r["loading"]
+        ours = ld["loader_current_frame_ms"] + ld["policy_goal_frames_ms"] + ld["policy_trajectory_gather_ms"]
+        naive = ld["loader_with_trajectory_delta_indices_ms"] + ld["policy_goal_frames_ms"]
+        print(f"planner data per sample ({ld['storage']} storage, 2 views): loader current frame {ld['loader_current_frame_ms']:.1f} ms "
+              f"+ goal frames {ld['policy_goal_frames_ms']:.1f} ms + trajectory gather {ld['policy_trajectory_gather_ms']:.3f} ms "
+              f"= {ours:.1f} ms;  trajectory through delta indices instead: {ld['loader_with_trajectory_delta_indices_ms']:.1f} ms "
+              f"+ goal frames = {naive:.1f} ms")
     if "memory" in r:
         for stage, m in r["memory"].items():
             print(f"peak RSS, {stage} training at batch 16: {m['peak_rss_MiB']:.0f} MiB "

@@ -178,8 +178,8 @@ def _kitchen_ready() -> bool:
 
 @pytest.mark.skipif(not _kitchen_ready(), reason="the sim kitchen env (issue 3) has not landed: no envs.factory.create_kitchen_envs")
 def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script, human_play_root):
-    """lerobot-eval drives a stage-2 policy in the sim kitchen, picking the prompt
-    by the env's task string; a prompt dataset without that task makes it fail loudly."""
+    """lerobot-eval drives a stage-2 policy in the sim kitchen on two tasks, picking each prompt by
+    the env's task string; a prompt dataset without one of the tasks makes it fail loudly."""
     import json
     import os
     import subprocess
@@ -190,12 +190,14 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     from lerobot_mimicplay.constants import DATA_KIND_PROMPTS, DATA_KIND_ROBOT_DEMOS
     from lerobot_mimicplay.envs.tasks import get_task
 
-    task = get_task("task_1")
-    strings = (task.description or task.name,)
+    strings = tuple(get_task(name).description or name for name in ("task_1", "task_2"))
     spec = SyntheticSpec(episodes=2, frames_per_episode=30, tasks=strings)
     demos = make_dataset(tmp_path / "demos", DATA_KIND_ROBOT_DEMOS, spec)
     prompts = make_dataset(tmp_path / "prompts", DATA_KIND_PROMPTS, spec)
-    wrong_prompts = make_dataset(tmp_path / "wrong_prompts", DATA_KIND_PROMPTS, SyntheticSpec(episodes=1))
+    # Prompts for task_1 only: the task_2 episodes must fail, naming the task and the known ones.
+    only_first = make_dataset(
+        tmp_path / "only_first", DATA_KIND_PROMPTS, SyntheticSpec(episodes=1, frames_per_episode=30, tasks=strings[:1])
+    )
     torch.manual_seed(0)
     planner = tmp_path / "planner"
     tiny_planner_policy(human_play_root).save_pretrained(planner)
@@ -214,7 +216,7 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     def evaluate(prompt_root, out):
         return subprocess.run(
             [console_script("lerobot-eval"), f"--policy.path={checkpoint}", f"--policy.prompt_dataset_root={prompt_root}",
-             "--env.type=mimicplay_kitchen", "--env.task=task_1", "--env.episode_length=8",
+             "--env.type=mimicplay_kitchen", "--env.task=task_1,task_2", "--env.episode_length=6",
              "--env.observation_height=32", "--env.observation_width=32", "--eval.n_episodes=1",
              "--eval.batch_size=1", "--policy.device=cpu", f"--output_dir={out}"],
             capture_output=True, text=True, env=env, timeout=300,
@@ -223,6 +225,8 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     ok = evaluate(prompts, tmp_path / "eval")
     assert ok.returncode == 0, ok.stderr[-3000:]
     info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
-    assert info["overall"]["n_episodes"] == 1 and Path(info["overall"]["video_paths"][0]).is_file()
-    wrong = evaluate(wrong_prompts, tmp_path / "eval_wrong")
-    assert wrong.returncode != 0 and "Known tasks" in (wrong.stdout + wrong.stderr)
+    assert info["overall"]["n_episodes"] == 2 and len(info["per_task"]) == 2
+    assert all(Path(p).is_file() for p in info["overall"]["video_paths"])
+    wrong = evaluate(only_first, tmp_path / "eval_wrong")
+    log = wrong.stdout + wrong.stderr
+    assert wrong.returncode != 0 and "Known tasks" in log and strings[1] in log
