@@ -56,6 +56,33 @@ def _time_renders(env, repeats: int) -> np.ndarray:
     return np.array(times) * 1000.0
 
 
+def _time_asset_meshes(size: int, repeats: int) -> np.ndarray:
+    """The same three renders with the asset's full robot meshes (~134k more triangles), for comparison."""
+    import mujoco
+
+    from lerobot_mimicplay.constants import CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST
+    from lerobot_mimicplay.envs.kitchen_env import HOME_ARM_QPOS
+    from lerobot_mimicplay.envs.scene import ARM_JOINTS, build_kitchen_spec
+
+    model = build_kitchen_spec(low_poly_robot=False).compile()
+    data = mujoco.MjData(model)
+    for joint, q in zip(ARM_JOINTS, HOME_ARM_QPOS, strict=True):
+        data.qpos[model.jnt_qposadr[model.joint(joint).id]] = q
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, size, size)
+    times = []
+    try:
+        for _ in range(repeats):
+            start = time.perf_counter()
+            for camera in (CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST):
+                renderer.update_scene(data, camera=camera)
+                renderer.render()
+            times.append(time.perf_counter() - start)
+    finally:
+        renderer.close()
+    return np.array(times) * 1000.0, model.nmeshface
+
+
 def _row(name: str, ms: np.ndarray, target: float | None) -> str:
     verdict = "" if target is None else ("  meets target" if np.median(ms) <= target else f"  MISSES target {target:.0f} ms")
     return f"  {name:34s} median {np.median(ms):6.1f} ms   p90 {np.percentile(ms, 90):6.1f} ms{verdict}"
@@ -92,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f" {size}x{size} images:")
         print(_row("full step incl. 3 renders", full, TARGET_FULL_MS))
         print(_row("3 renders alone", renders, None))
+        asset, faces = _time_asset_meshes(size, min(50, args.steps))
+        print(_row(f"3 renders, asset robot ({faces} tri)", asset, None))
         print(f"  {'control rate with rendering':34s} {1000.0 / np.median(full):6.1f} Hz (paper's real robot: 17 Hz)")
     return 0
 

@@ -229,7 +229,9 @@ def _run_in_workers(jobs: list[EpisodeJob], settings: RobotDemoSettings, shards:
     context = mp.get_context("spawn")  # fresh processes: each creates its own GL context
     queue = context.Queue()
     processes = [
-        context.Process(target=_worker_main, args=(jobs[w::workers], settings, str(shards), queue), daemon=True)
+        # Not daemonic: LeRobot's save_episode encodes videos in a process pool of its own, and a
+        # daemonic process may not have children. The `finally` below terminates them on error.
+        context.Process(target=_worker_main, args=(jobs[w::workers], settings, str(shards), queue), daemon=False)
         for w in range(workers)
         if jobs[w::workers]
     ]
@@ -362,8 +364,13 @@ def generate_robot_demos(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Generate (or finish) the robot-demo dataset at ROOT; returns a summary with timings."""
+    import os
+
     from tqdm import tqdm
 
+    # The AV1 encoder prints a block of info lines per video; keep the progress bar readable
+    # (inherited by the worker processes). Errors and warnings still show.
+    os.environ.setdefault("SVT_LOG", "2")
     if workers < 1:
         raise ValueError(f"--workers must be >= 1, got {workers}.")
     root = Path(root).expanduser().resolve()
