@@ -32,18 +32,23 @@ TASKS = "task_1,task_2,task_3"
 
 @dataclass
 class DemoSettings:
-    """The embedded default, sized to finish within ~20 minutes on 2 CPU cores."""
+    """The embedded default, sized to finish within ~20 minutes on 2 CPU cores.
+
+    Frames are stored as PNG, not video: both stages read goal frames at random positions, and
+    without FFmpeg libraries for torchcodec LeRobot decodes video with PyAV, whose seeking made
+    planner steps ~10x slower on this CPU.
+    """
 
     out: Path
     demos_per_task: int = 2
     workers: int = 2
     human_play_minutes: float = 1.0
     image_size: int = 64
-    planner_steps: int = 150
-    controller_steps: int = 150
+    planner_steps: int = 60
+    controller_steps: int = 60
     batch_size: int = 8
     eval_episodes: int = 1
-    episode_length: int = 1000  # expert demos take ~200 steps per subgoal at 20 Hz
+    episode_length: int = 600  # 30 s; the expert needs ~200 steps per subgoal at 20 Hz
     seed: int = 0
 
     @property
@@ -111,7 +116,7 @@ def build_stages() -> list[Stage]:
             lambda s: [
                 _script("mimicplay-generate"), "robot-demos", "--root", str(s.robot_root), "--tasks", TASKS,
                 "--episodes-per-task", str(s.demos_per_task), "--seed", str(s.seed), "--image-size", str(s.image_size),
-                "--workers", str(s.workers),
+                "--workers", str(s.workers), "--no-videos",
             ],
             generate_subcommand="robot-demos",
         ),
@@ -122,6 +127,7 @@ def build_stages() -> list[Stage]:
             lambda s: [
                 _script("mimicplay-generate"), "human-play", "--root", str(s.human_root),
                 "--minutes", str(s.human_play_minutes), "--seed", str(s.seed), "--image-size", str(s.image_size),
+                "--images",
             ],
             generate_subcommand="human-play",
         ),
@@ -131,7 +137,7 @@ def build_stages() -> list[Stage]:
             lambda s: s.prompts_root / "robot" / "meta" / "info.json",
             lambda s: [
                 _script("mimicplay-generate"), "prompts", "--root", str(s.prompts_root), "--tasks", TASKS,
-                "--seed", str(s.seed + 1000), "--image-size", str(s.image_size),
+                "--seed", str(s.seed + 1000), "--image-size", str(s.image_size), "--images",
             ],
             generate_subcommand="prompts",
         ),
