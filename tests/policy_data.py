@@ -309,3 +309,15 @@ def planner_checkpoint(tmp_path_factory, human_play_root) -> Path:
     folder = tmp_path_factory.mktemp("ckpt") / "planner" / "pretrained_model"
     tiny_planner_policy(human_play_root).save_pretrained(folder)
     return folder
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_thread_torch():
+    """The tiny test models gain nothing from a second intra-op thread, and on a busy 2-core machine
+    the threads' synchronisation makes small ops several times slower. Restored after the module."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

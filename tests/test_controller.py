@@ -8,6 +8,7 @@ import shutil
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
+    single_thread_torch,
     TINY_CONTROLLER,
     human_play_root,
     observation_from_window,

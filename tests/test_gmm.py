@@ -98,6 +98,8 @@ def test_sampling_follows_the_mixture():
 def test_training_the_head_fits_a_bimodal_target():
     """A GMM head recovers two modes a unimodal fit would average (the reason the paper uses one)."""
     torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny ops: a second thread only adds synchronisation on a busy machine
     head = GaussianMixtureHead(1, 1, num_modes=2, min_std=1e-3)
     optimizer = torch.optim.Adam(head.parameters(), lr=0.1)
     target = torch.cat([torch.full((128, 1), -1.0), torch.full((128, 1), 1.0)]) + 0.05 * torch.randn(256, 1)
@@ -107,6 +109,7 @@ def test_training_the_head_fits_a_bimodal_target():
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
+    torch.set_num_threads(threads)
     means = head(features[:1]).means.flatten().sort().values
     assert torch.allclose(means, torch.tensor([-1.0, 1.0]), atol=0.1)
     assert loss.item() < -math.log(2.0)  # far better than a single wide Gaussian

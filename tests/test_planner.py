@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
+    single_thread_torch,
     TINY_PLANNER,
     human_play_root,
     make_robot_demos,

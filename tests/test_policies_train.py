@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
+    single_thread_torch,
     TINY_CONTROLLER,
     TINY_PLANNER,
     cli_overrides,
@@ -53,7 +54,7 @@ def _train_args(dataset_root: Path, output_dir: Path, steps: int = 3) -> list[st
 
 
 def _run(command: list[str], timeout: int = 240) -> str:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}  # tiny models: see single_thread_torch
     result = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
     log = result.stdout + result.stderr
     assert result.returncode == 0, f"{' '.join(command[:3])} failed:\n{log[-4000:]}"
@@ -211,7 +212,7 @@ def test_ddp_two_cpu_processes_train_both_stages(tmp_path, console_script, human
     log = _run(
         [*launch, "--policy.type=mimicplay_planner", f"--policy.kl_robot_dataset_root={robot_demos_root}",
          *_planner_args(), *_train_args(human_play_root, planner_out)],
-        timeout=300,
+        timeout=600,  # generous: the machine is shared; a normal run takes ~40 s
     )
     assert "Effective batch size: 2 x 2 = 4" in log
     assert len(_losses(log)) == 3 and all(math.isfinite(x) for x in _losses(log))
@@ -221,7 +222,7 @@ def test_ddp_two_cpu_processes_train_both_stages(tmp_path, console_script, human
     log = _run(
         [*launch, "--policy.type=mimicplay", f"--policy.planner_path={planner_folder}",
          *_controller_args(), *_train_args(robot_demos_root, controller_out)],
-        timeout=300,
+        timeout=600,  # generous: the machine is shared; a normal run takes ~40 s
     )
     assert "Effective batch size: 2 x 2 = 4" in log
     assert len(_losses(log)) == 3 and all(math.isfinite(x) for x in _losses(log))

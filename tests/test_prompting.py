@@ -8,6 +8,7 @@ import importlib.util
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
+    single_thread_torch,
     TINY_CONTROLLER,
     human_play_root,
     observation_from_window,
@@ -211,7 +212,7 @@ def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_scr
     stats = LeRobotDatasetMetadata("local/demos", root=demos).stats
     for pipeline in make_pre_post_processors(policy.config, dataset_stats=stats):
         pipeline.save_pretrained(checkpoint)
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}  # tiny models: see single_thread_torch
 
     def evaluate(prompt_root, out):
         return subprocess.run(
