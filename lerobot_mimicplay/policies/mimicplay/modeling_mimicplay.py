@@ -162,7 +162,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
         if self.planner is not None:
             self.planner.eval()  # frozen: dropout off, BatchNorm statistics fixed
         if mode:
-            self._invalidate_inference_state()
+            # Trainable weights will change: inference copies and (GC-BC) prompt banks go stale. The
+            # frozen planner's training copies stay valid (LeRobot calls train() at every step).
+            self._invalidate_inference_state(keep_frozen=True)
         return self
 
     def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
@@ -170,9 +172,10 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self._invalidate_inference_state()
         return result
 
-    def _invalidate_inference_state(self) -> None:
-        self._stand_ins = {}
-        self._prompt_banks = {}
+    def _invalidate_inference_state(self, keep_frozen: bool = False) -> None:
+        self._stand_ins = {k: v for k, v in self._stand_ins.items() if keep_frozen and k == "train"}
+        if not (keep_frozen and self.planner is not None):
+            self._prompt_banks = {}  # planner banks depend on the frozen planner only
 
     def reset(self) -> None:
         """Start of an episode: forget the token history and the prompt progress of every env."""
