@@ -24,7 +24,7 @@ from lerobot_mimicplay.datagen.waypoints import (
     jitter_plan,
     plan_subgoal,
 )
-from lerobot_mimicplay.envs.controller import axis_angle_to_mat, rotation_error
+from lerobot_mimicplay.envs.controller import rotation_error
 from lerobot_mimicplay.envs.kitchen_env import CONTROL_HZ, MimicPlayKitchenEnv
 
 HUB_POS = np.array([-0.2, 0.25, 2.15])  # open space in front of the robot, used to turn the tool
@@ -193,5 +193,3 @@ def run_expert_episode(
         "final_info": info,
     }
 
-
-__all__ = ["ExpertConfig", "ScriptedExpert", "run_expert_episode", "forward_orientation", "axis_angle_to_mat"]

@@ -23,12 +23,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from lerobot_mimicplay.constants import ACTION_DIM, CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST, ROBOT_STATE_DIM
+from lerobot_mimicplay.constants import ACTION_DIM, CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST
 from lerobot_mimicplay.envs import scene as kitchen_scene  # configures headless GL before mujoco loads
 from lerobot_mimicplay.envs.calibration import calibration_from_mujoco, stereo_calibration_from_mujoco
-from lerobot_mimicplay.hand_tracking.calibration import CameraCalibration, StereoCalibration
 from lerobot_mimicplay.envs.controller import ControlLimits, DifferentialIKController, mat_to_quat, validate_action
-from lerobot_mimicplay.envs.tasks import ObjectState, SubgoalTracker, get_task, task_index
+from lerobot_mimicplay.envs.tasks import KETTLE_REST_Z, ObjectState, SubgoalTracker, get_task, task_index
+from lerobot_mimicplay.hand_tracking.calibration import CameraCalibration, StereoCalibration
 
 import mujoco  # noqa: E402  (after scene: the GL backend is chosen there)
 
@@ -39,8 +39,8 @@ CAMERAS = (CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST)
 # "agent_pos" skips rendering (no "pixels" key): for the expert benchmark and physics timing.
 OBS_TYPES = ("pixels_agent_pos", "agent_pos")
 
-# Arm posture the episodes start from (TCP ~ (-0.2, 0.3, 2.2), pointing forward and 29 degrees down,
-# fingers horizontal) and that the IK's null space is pulled toward.
+# Arm posture the episodes start from (TCP ~ (-0.18, 0.29, 2.18), pointing forward and 29 degrees
+# down, fingers horizontal) and that the IK's null space is pulled toward.
 HOME_ARM_QPOS = np.array([0.012, -0.747, 0.121, -2.808, 1.831, 1.622, 1.431])
 
 KETTLE_START_XY = (-0.225, 0.339)  # the bottom-left burner
@@ -123,7 +123,7 @@ class InitialObjectState:
     joints: dict[str, float]
     kettle_xy: tuple[float, float]
     kettle_yaw: float
-    kettle_z: float = 1.6203  # resting on the stove
+    kettle_z: float = KETTLE_REST_Z  # resting on the stove
 
     def kettle_qpos(self) -> np.ndarray:
         """The kettle's free-joint qpos (position, wxyz quaternion)."""
@@ -164,7 +164,7 @@ class MimicPlayKitchenEnv(gym.Env):
         task: str = "task_1",
         observation_height: int = 84,
         observation_width: int = 84,
-        episode_length: int = 600,
+        episode_length: int = 1200,
         render_mode: str | None = "rgb_array",
         randomize_initial_state: bool = True,
         control_limits: ControlLimits | None = None,
