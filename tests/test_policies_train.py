@@ -122,6 +122,13 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
     batch = training_batch(policy, robot_demos_root, batch_size=1)
     assert policy.select_action(observation_from_window(batch)).shape == (1, 7)
 
+    # --resume works from the checkpoint alone: the stage-1 folder is gone.
+    planner_out.rename(tmp_path / "planner_moved_away")
+    log = _run(
+        [console_script("lerobot-train"), f"--config_path={folder / 'train_config.json'}", "--resume=true", "--steps=4"]
+    )
+    assert re.search(r"step:4 .*? loss:", log) and (controller_out / "checkpoints" / "000004").is_dir()
+
 
 def test_recipes_parse_as_lerobot_train_configs():
     import draccus
