@@ -48,7 +48,7 @@ class DemoSettings:
     controller_steps: int = 60
     batch_size: int = 8
     eval_episodes: int = 1
-    episode_length: int = 600  # 30 s; the expert needs ~200 steps per subgoal at 20 Hz
+    episode_length: int = 1000  # 50 s; the expert needs 450-810 steps for task_1..3 (docs/kitchen.md)
     seed: int = 0
 
     @property
