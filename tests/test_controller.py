@@ -254,3 +254,18 @@ def test_compiled_inference_matches_the_trained_modules(controller, robot_demos_
         compiled = [controller.select_action(obs) for _ in range(3)]
     for a, b in zip(compiled, plain):
         torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-3)
+
+
+def test_a_few_steps_reduce_the_action_loss(controller, robot_demos_root):
+    batch = training_batch(controller, robot_demos_root, batch_size=4, seed=6)
+    optimizer = torch.optim.Adam(controller.get_optim_params(), lr=3e-3)
+    losses = []
+    for _ in range(8):
+        controller.train()
+        torch.manual_seed(7)  # same goals and dropout each step: a pure fit of one batch
+        loss, _ = controller(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < losses[0] - 1.0
