@@ -45,7 +45,10 @@ def test_report_reads_lerobot_eval_info(tmp_path: Path):
     settings.eval_dir.mkdir(parents=True)
     info = {
         "overall": {"pc_success": 50.0, "video_paths": ["v0.mp4"]},
-        "per_group": {"task_1": {"pc_success": 100.0}, "task_2": {"pc_success": 0.0}},
+        "per_task": [
+            {"task_group": "mimicplay_kitchen", "task_id": 0, "metrics": {"successes": [True, True]}},
+            {"task_group": "mimicplay_kitchen", "task_id": 1, "metrics": {"successes": [False, False]}},
+        ],
     }
     (settings.eval_dir / "eval_info.json").write_text(json.dumps(info))
     stage = demo.Stage("evaluation", (), lambda s: s.eval_dir / "eval_info.json", lambda s: [], status="done")

@@ -229,7 +229,13 @@ def summarize(stages: list[Stage], settings: DemoSettings) -> dict:
         info = json.loads(eval_info.read_text())
         overall = info.get("overall", {})
         report["success_rate"] = overall.get("pc_success")
-        report["per_task"] = {group: agg.get("pc_success") for group, agg in info.get("per_group", {}).items()}
+        # lerobot-eval lists tasks by index within the env group, in the order of --env.task.
+        names = TASKS.split(",")
+        report["per_task"] = {
+            names[entry["task_id"]] if entry["task_id"] < len(names) else str(entry["task_id"]):
+                100.0 * sum(entry["metrics"]["successes"]) / max(1, len(entry["metrics"]["successes"]))
+            for entry in info.get("per_task", [])
+        }
         videos = overall.get("video_paths") or []
         report["video"] = videos[0] if videos else None
     return report
