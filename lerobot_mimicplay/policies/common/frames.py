@@ -129,6 +129,12 @@ class DatasetFrames:
         return torch.stack([frame.float() for frame in frames])
 
     def _decode_video(self, key: str, rows: np.ndarray) -> Tensor:
+        """Decode the frames of `rows`, one decoder call per run of nearby frames.
+
+        LeRobot's decoders read every frame between the first and the last requested timestamp of a
+        call, so frames far apart (random goals of one episode) are decoded in separate calls; only
+        frames within `VIDEO_RUN_GAP_S` of each other share one (e.g. a window's consecutive frames).
+        """
         from lerobot.datasets.video_utils import decode_video_frames
 
         out: list[Tensor | None] = [None] * len(rows)
@@ -136,16 +142,31 @@ class DatasetFrames:
         for position, row in enumerate(rows):
             by_episode[int(self._episode_of_row[row])].append(position)
         for episode, positions in by_episode.items():
-            info = self.meta.episodes[episode]
-            offset = info[f"videos/{key}/from_timestamp"]
-            unique_rows = sorted({int(rows[p]) for p in positions}, key=lambda r: self._timestamps[r])
-            stamps = [float(offset + self._timestamps[r]) for r in unique_rows]
+            offset = self.meta.episodes[episode][f"videos/{key}/from_timestamp"]
             path = self.root / self.meta.get_video_file_path(episode, key)
-            decoded = decode_video_frames(path, stamps, self._tolerance_s, self._video_backend, return_uint8=True)
-            frame_of_row = {row: decoded[i] for i, row in enumerate(unique_rows)}
+            unique_rows = sorted({int(rows[p]) for p in positions}, key=lambda r: self._timestamps[r])
+            frame_of_row: dict[int, Tensor] = {}
+            for run in _runs(unique_rows, lambda r: float(self._timestamps[r]), VIDEO_RUN_GAP_S):
+                stamps = [float(offset + self._timestamps[r]) for r in run]
+                decoded = decode_video_frames(path, stamps, self._tolerance_s, self._video_backend, return_uint8=True)
+                frame_of_row.update({row: decoded[i] for i, row in enumerate(run)})
             for p in positions:
                 out[p] = frame_of_row[int(rows[p])]
         return torch.stack(out).float() / 255.0  # type: ignore[arg-type]
+
+
+VIDEO_RUN_GAP_S = 0.25  # frames closer than this are decoded in one call (cheaper than two seeks)
+
+
+def _runs(items: list[int], time_of, max_gap: float) -> list[list[int]]:
+    """Split time-sorted `items` where consecutive times are more than `max_gap` apart."""
+    runs: list[list[int]] = []
+    for item in items:
+        if runs and time_of(item) - time_of(runs[-1][-1]) <= max_gap:
+            runs[-1].append(item)
+        else:
+            runs.append([item])
+    return runs
 
 
 def sample_goal_indices(
