@@ -212,18 +212,38 @@ def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: in
     results["cache_warmup"] = {"seconds": warm_s, "frames_cached": int(cache.filled.sum()), "frames": frames.num_frames}
 
     optimizers = {k: torch.optim.AdamW(p.get_optim_params(), lr=1e-4) for k, p in policies.items()}
-    timings = {k: {"step_s": [], "data_s": [], "encoded": []} for k in policies}
+    timings = {k: {"step_s": [], "data_s": [], "encoded": [], "features_s": []} for k in policies}
     _, loader = _loader(policies["cache"], data["robot"], batch_size, 2)
     iterator = iter(loader)
     for step in range(steps + 1):  # the first round is warm-up, not counted
+        try:
+            raw = next(iterator)
+        except StopIteration:
+            iterator = iter(loader)
+            raw = next(iterator)
+        # (a) the planner-feature part alone, variants back to back on the same batch and goals: the
+        # only part of a step that differs between them (a robust comparison on a busy machine).
+        batch = pre(_to_float(dict(raw), dataset))
+        index = batch["index"].reshape(-1).long().cpu()
+        start, end = frames.episode_bounds(batch["episode_index"])
+        t = cache_policy.config.context_length
+        window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+        goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
+        with torch.no_grad():
+            for reuse, policy in policies.items():
+                t0 = time.perf_counter()
+                policy._window_features(batch, policy._training_frames(), window, goal)
+                if step > 0:
+                    timings[reuse]["features_s"].append(time.perf_counter() - t0)
+        # (b) full training steps (data from the loader, preprocessing, forward, backward, update).
         for reuse, policy in policies.items():
             t0 = time.perf_counter()
             try:
-                batch = next(iterator)
+                raw = next(iterator)
             except StopIteration:
                 iterator = iter(loader)
-                batch = next(iterator)
-            batch = pre(_to_float(batch, dataset))
+                raw = next(iterator)
+            batch = pre(_to_float(raw, dataset))
             t1 = time.perf_counter()
             policy.train()
             loss, info = policy(batch)
@@ -235,22 +255,29 @@ def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: in
                 timings[reuse]["data_s"].append(t1 - t0)
                 timings[reuse]["step_s"].append(t2 - t0)
                 timings[reuse]["encoded"].append(info["planner_frames_encoded"])
+    common = statistics.median(timings["cache"]["step_s"]) - statistics.median(timings["cache"]["features_s"])
     for reuse, t in timings.items():
         step_s = statistics.median(t["step_s"])
+        features_s = statistics.median(t["features_s"])
         results[reuse] = {
             "samples_per_s": batch_size / step_s,
             "median_step_s": step_s,
             "median_data_s": statistics.median(t["data_s"]),
+            "median_planner_features_s": features_s,
+            "samples_per_s_from_parts": batch_size / (common + features_s),
             "planner_frames_encoded_per_step": statistics.mean(t["encoded"]),
         }
     results["speedup_cache_vs_none"] = results["cache"]["samples_per_s"] / results["none"]["samples_per_s"]
     results["speedup_batch_vs_none"] = results["batch"]["samples_per_s"] / results["none"]["samples_per_s"]
+    results["speedup_cache_vs_none_from_parts"] = (
+        results["cache"]["samples_per_s_from_parts"] / results["none"]["samples_per_s_from_parts"]
+    )
     return results
 
 
 # ------------------------------------------------------------------------------ 3. data loading
 def bench_loading(data: dict[str, Path], samples: int) -> dict:
-    """ms per sample to get what the planner trains on: current frames (2 views), a goal frame H
+    """Median ms per sample (interleaved) to get what the planner trains on: current frames (2 views), a goal frame H
     ahead (2 views) and the 10-point future trajectory, for the design used here and for the
     alternative of carrying the trajectory through LeRobot's delta indices. No offset list can
     express a random H, so the goal frame is read by the policy in both."""
@@ -271,11 +298,10 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
         delta_timestamps={k: [i / fps for i in range(11)] for k in delta_keys},
     )
 
-    def per_sample_ms(fn) -> float:
+    def timed_ms(fn, i) -> float:
         start = time.perf_counter()
-        for i in picks:
-            fn(i)
-        return (time.perf_counter() - start) * 1000 / samples
+        fn(i)
+        return (time.perf_counter() - start) * 1000
 
     def goal(item) -> None:
         _, end = frames.episode_bounds(item["episode_index"].reshape(1))
@@ -289,13 +315,18 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
         frames.lowdim("observation.effector_position", index)
 
     items = {i: current_only[i] for i in picks}
-    return {
-        "storage": "video" if current_only.meta.video_keys else "image",
-        "loader_current_frame_ms": per_sample_ms(lambda i: current_only[i]),
-        "policy_goal_frames_ms": per_sample_ms(lambda i: goal(items[i])),
-        "policy_trajectory_gather_ms": per_sample_ms(lambda i: trajectory(items[i])),
-        "loader_with_trajectory_delta_indices_ms": per_sample_ms(lambda i: with_trajectory[i]),
+    parts = {
+        "loader_current_frame_ms": lambda i: current_only[i],
+        "policy_goal_frames_ms": lambda i: goal(items[i]),
+        "policy_trajectory_gather_ms": lambda i: trajectory(items[i]),
+        "loader_with_trajectory_delta_indices_ms": lambda i: with_trajectory[i],
     }
+    times: dict[str, list[float]] = {name: [] for name in parts}
+    for i in picks:  # interleaved per sample: every variant sees the same machine load
+        for name, fn in parts.items():
+            times[name].append(timed_ms(fn, i))
+    return {"storage": "video" if current_only.meta.video_keys else "image",
+            **{name: statistics.median(t) for name, t in times.items()}}
 
 
 # ------------------------------------------------------------------------------------ 4. memory
@@ -414,8 +445,10 @@ def _print_tables(r: dict) -> None:
         for reuse in ("none", "batch", "cache"):
             t = tr[reuse]
             print(f"  planner_feature_reuse={reuse:6s} {t['samples_per_s']:6.2f} samples/s  step {t['median_step_s']:.2f} s "
-                  f"(data {t['median_data_s']:.2f} s)  planner frames encoded/step {t['planner_frames_encoded_per_step']:.0f}")
-        print(f"  speed-up cache vs none: {tr['speedup_cache_vs_none']:.2f}x   batch vs none: {tr['speedup_batch_vs_none']:.2f}x"
+                  f"(data {t['median_data_s']:.2f} s)  planner features alone {t['median_planner_features_s']:.2f} s "
+                  f"-> {t['samples_per_s_from_parts']:.2f} samples/s  frames encoded/step {t['planner_frames_encoded_per_step']:.0f}")
+        print(f"  speed-up cache vs none: {tr['speedup_cache_vs_none']:.2f}x measured, "
+              f"{tr['speedup_cache_vs_none_from_parts']:.2f}x from the parts;  batch vs none: {tr['speedup_batch_vs_none']:.2f}x"
               f"   (cache warm-up pass: {tr['cache_warmup']['seconds']:.1f} s for {tr['cache_warmup']['frames']} frames)")
     if "loading" in r:
         ld = r["loading"]

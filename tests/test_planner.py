@@ -241,3 +241,10 @@ def test_kl_dataset_of_another_image_size_is_a_clear_error(human_play_root, tmp_
     batch = training_batch(policy, human_play_root, batch_size=2)
     with pytest.raises(ValueError, match="same image size"):
         policy(batch)
+
+
+def test_far_apart_video_frames_are_decoded_in_separate_runs():
+    from lerobot_mimicplay.policies.common.frames import _runs
+
+    times = {0: 0.0, 1: 0.05, 2: 0.1, 7: 3.0, 8: 3.05, 20: 9.0}
+    assert _runs(sorted(times), times.get, 0.25) == [[0, 1, 2], [7, 8], [20]]
