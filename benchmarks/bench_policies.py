@@ -5,7 +5,9 @@ Prints four tables (all numbers measured in this run, on whatever the machine wa
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
    cameras, 8-d state, 7-d action, `n_action_steps=1` so every call runs the network), side by side
-   in this process, interleaved call by call. Target: MimicPlay p50 <= 25 ms.
+   in this process, interleaved call by call, for every `inference_acceleration` (the default
+   `auto` first) and ACT also under bf16 autocast; plus each variant's largest action difference
+   from the float32 `fused` one. Target: MimicPlay p50 <= 25 ms.
 2. Stage-2 training samples/s at batch 16 with the frozen planner's features recomputed
    (`planner_feature_reuse=none`), reused within a batch (`batch`) and cached across steps
    (`cache`, warm), through LeRobot's DataLoader and the policy's preprocessor.
@@ -100,18 +102,34 @@ def _act_policy():
 
 
 # ----------------------------------------------------------------------------------- 1. latency
+class _Bf16Autocast:
+    """ACT under CPU bf16 autocast: the cheapest bf16 a LeRobot user can give ACT, for a like-for-like row."""
+
+    def __init__(self, policy) -> None:
+        self.policy = policy
+
+    def select_action(self, batch):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            return self.policy.select_action(batch)
+
+
 def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bool) -> dict:
+    from lerobot_mimicplay.policies.common.bf16_inference import resolve_acceleration
+
     planner_folder = work / "planner_paper"
     _paper_planner(data["human"], data["robot"], planner_folder)
     mimicplay = _paper_controller(data["robot"], planner_folder, data["prompts"]).eval()
-    variants = {"mimicplay": mimicplay}
-    for label, acceleration in (("mimicplay (no acceleration)", "none"), ("mimicplay (compiled)", "compile")):
-        if acceleration == "compile" and not compile_too:
+    default = resolve_acceleration(mimicplay.config.inference_acceleration, "cpu")
+    variants = {f"mimicplay (default: {default})": mimicplay}
+    for acceleration in ("fused", "bf16", "none", "compile"):
+        if acceleration == default or (acceleration == "compile" and not compile_too):
             continue
         policy = _paper_controller(data["robot"], planner_folder, data["prompts"], inference_acceleration=acceleration)
         policy.load_state_dict(mimicplay.state_dict())
-        variants[label] = policy.eval()
+        variants[f"mimicplay ({acceleration})"] = policy.eval()
     act = _act_policy()
+    act_bf16 = _Bf16Autocast(_act_policy())
+    act_bf16.policy.load_state_dict(act.state_dict())
 
     g = torch.Generator().manual_seed(0)
     obs = {k: torch.rand(1, 3, IMAGE, IMAGE, generator=g) for k in CAMERAS}
@@ -126,12 +144,21 @@ def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bo
             first = time.perf_counter()
             policy.select_action(obs)  # prompt feature bank, fused copies / compilation
             first_call_s[label] = time.perf_counter() - first
+        # Action agreement with float32 over 20 steps of the same episode (normalised action units).
+        sequences = {}
+        for label, policy in variants.items():
+            policy.reset()
+            sequences[label] = torch.stack([policy.select_action(obs) for _ in range(20)])
+        reference = next(seq for label, seq in sequences.items() if "fused" in label)
+        agreement = {label: (seq - reference).abs().max().item() for label, seq in sequences.items() if "fused" not in label}
         for _ in range(5):
             act.select_action(act_obs)
+            act_bf16.select_action(act_obs)
             for policy in variants.values():
                 policy.select_action(obs)
-        names = ("act", *variants)
-        runs = {"act": (act, act_obs), **{label: (policy, obs) for label, policy in variants.items()}}
+        names = ("act", "act (bf16 autocast)", *variants)
+        runs = {"act": (act, act_obs), "act (bf16 autocast)": (act_bf16, act_obs),
+                **{label: (policy, obs) for label, policy in variants.items()}}
         times: dict[str, list[float]] = {name: [] for name in names}
         for _ in range(calls):
             for name in names:  # interleaved: every policy sees the same machine load
@@ -140,17 +167,19 @@ def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bo
                 policy.select_action(batch)
                 times[name].append((time.perf_counter() - start) * 1000)
     result = {name: {"p50_ms": statistics.median(t), "p90_ms": _percentile(t, 0.9), "n": len(t)} for name, t in times.items()}
-    result["ratio_act_over_mimicplay_p50"] = result["act"]["p50_ms"] / result["mimicplay"]["p50_ms"]
+    main_label = f"mimicplay (default: {default})"
+    result["default_variant"] = main_label
+    result["ratio_act_over_mimicplay_p50"] = result["act"]["p50_ms"] / result[main_label]["p50_ms"]
+    result["ratio_act_bf16_over_mimicplay_p50"] = result["act (bf16 autocast)"]["p50_ms"] / result[main_label]["p50_ms"]
     # The machine is shared: also report the quietest burst of 20 interleaved rounds.
     bursts = [
         {name: statistics.median(times[name][i : i + BURST]) for name in names}
         for i in range(0, calls - BURST + 1, BURST)
     ]
-    quietest = min(bursts, key=lambda b: b["act"] + b["mimicplay"])
+    quietest = min(bursts, key=lambda b: b["act"] + b[main_label])
     result["quietest_burst_p50_ms"] = quietest
-    result["quietest_burst_ratio_act_over_mimicplay"] = quietest["act"] / quietest["mimicplay"]
-    if "mimicplay (compiled)" in result:
-        result["ratio_act_over_compiled_p50"] = result["act"]["p50_ms"] / result["mimicplay (compiled)"]["p50_ms"]
+    result["quietest_burst_ratio_act_over_mimicplay"] = quietest["act"] / quietest[main_label]
+    result["max_action_diff_vs_fused_float32"] = agreement
     result["first_call_s"] = first_call_s
     result["params_M"] = {
         "mimicplay": sum(p.numel() for p in mimicplay.parameters()) / 1e6,
@@ -437,8 +466,11 @@ def _print_tables(r: dict) -> None:
             first = lat["first_call_s"].get(name)
             print(f"  {name:30s} p50 {lat[name]['p50_ms']:6.1f} ms  p90 {lat[name]['p90_ms']:6.1f} ms  "
                   f"quietest-burst p50 {q[name]:6.1f} ms" + (f"  first call {first:.1f} s" if first else ""))
-        print(f"  ACT p50 / MimicPlay p50 = {lat['ratio_act_over_mimicplay_p50']:.2f} "
-              f"(quietest burst {lat['quietest_burst_ratio_act_over_mimicplay']:.2f}); n = {lat['act']['n']} calls each")
+        print(f"  ACT p50 / MimicPlay default p50 = {lat['ratio_act_over_mimicplay_p50']:.2f} "
+              f"(quietest burst {lat['quietest_burst_ratio_act_over_mimicplay']:.2f}; ACT bf16 autocast / MimicPlay default = "
+              f"{lat['ratio_act_bf16_over_mimicplay_p50']:.2f}); n = {lat['act']['n']} calls each")
+        print("  max |action - fused float32 action| over 20 steps (normalised units): "
+              + ", ".join(f"{k} {v:.1e}" for k, v in lat["max_action_diff_vs_fused_float32"].items()))
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

@@ -89,7 +89,7 @@ class ImageEncoder(nn.Module):
         return self.project(self.pool(self.trunk(x)))
 
 
-INFERENCE_ACCELERATIONS = ("none", "fused", "compile")
+INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")
 
 
 class _ChannelsLast(nn.Module):

@@ -35,7 +35,7 @@ from lerobot_mimicplay.constants import (
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
 ACTION_SELECTION = ("mode", "sample")
-INFERENCE_ACCELERATIONS = ("none", "fused", "compile")  # mirrors common/vision.py (kept import-light)
+INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")  # mirrors common/vision.py (kept import-light)
 
 
 @LRSchedulerConfig.register_subclass("mimicplay_step_decay")
@@ -119,11 +119,14 @@ class MimicPlayConfig(PreTrainedConfig):
     prompt_goal_gap: int = 200
     prompt_search_window: int = 30
     prompt_max_wait: int = 5
-    # Gradient-free encoders (docs/policies.md, "Speed"): "fused" folds BatchNorm into the
-    # convolutions (default; also used for the frozen planner in training), "compile" compiles the
-    # encoders and the transformer with TorchInductor for select_action (faster, but compiles for
-    # tens of seconds per module on the first call), "none" runs the trained modules as they are.
-    inference_acceleration: str = "fused"
+    # Gradient-free modules in select_action (docs/policies.md, "Speed"): "fused" folds BatchNorm
+    # into the convolutions (float32; also what the frozen planner uses in training), "bf16" runs
+    # the three encoders as one grouped bfloat16 network and the transformer in bfloat16 (fastest
+    # where the hardware does bf16: AMX / AVX512-BF16 CPUs, CUDA), "compile" compiles with
+    # TorchInductor (float32; compiles for tens of seconds per module on the first call), "none"
+    # runs the trained modules as they are. "auto" (default): "bf16" where the device does bf16 in
+    # hardware, else "fused".
+    inference_acceleration: str = "auto"
 
     video_backend: str | None = None
 

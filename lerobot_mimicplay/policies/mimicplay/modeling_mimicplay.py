@@ -35,6 +35,7 @@ from lerobot_mimicplay.policies.common.gmm import (
     mixture_sample,
 )
 from lerobot_mimicplay.policies.common.vision import ImageEncoder, inference_copy
+from lerobot_mimicplay.policies.common.bf16_inference import Bf16Copy, GroupedEncoders, can_group, resolve_acceleration
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import LatentPlanner, mlp, module_key
 
 from .configuration_mimicplay import MimicPlayConfig
@@ -203,18 +204,24 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
     # -------------------------------------------------------------------------------- features
     def _stand_ins_for(self, purpose: str) -> dict[str, nn.Module] | None:
-        """Gradient-free encoder copies: for training the frozen planner's (fused unless
-        acceleration is "none"); for inference every encoder and the transformer, as configured."""
-        acceleration = self.config.inference_acceleration
+        """Gradient-free module copies: for training the frozen planner's encoders (float32, fused
+        unless acceleration is "none"); for inference every encoder and the transformer, as
+        configured (see `inference_acceleration`)."""
+        device = next(self.parameters()).device
+        acceleration = resolve_acceleration(self.config.inference_acceleration, device)
         if purpose == "train":
             if self.planner is None or acceleration == "none":
                 return None
-            acceleration = "fused"  # compiled graphs would recompile for every batch's frame count
+            acceleration = "fused"  # float32 features; compiled graphs would recompile per frame count
         if purpose not in self._stand_ins:
+            if purpose == "infer" and acceleration == "bf16":
+                self._stand_ins[purpose] = self._bf16_stand_ins()
+                return self._stand_ins[purpose]
+            per_view = "fused" if acceleration == "bf16" else acceleration
             if self.planner is not None:
-                stand_ins = self.planner.stand_in_encoders(acceleration)
+                stand_ins = self.planner.stand_in_encoders(per_view)
             else:
-                stand_ins = {k: inference_copy(self.goal_encoders[module_key(k)], acceleration) for k in self.conditioning_keys}
+                stand_ins = {k: inference_copy(self.goal_encoders[module_key(k)], per_view) for k in self.conditioning_keys}
             if purpose == "infer":
                 stand_ins["wrist"] = inference_copy(self.wrist_encoder, acceleration)
                 stand_ins["transformer"] = (
@@ -222,6 +229,32 @@ class MimicPlayPolicy(PreTrainedPolicy):
                 )
             self._stand_ins[purpose] = stand_ins
         return self._stand_ins[purpose]
+
+    def _view_encoders(self) -> list[nn.Module]:
+        """The conditioning views' encoders (planner's or GC-BC's), in `conditioning_keys` order."""
+        source = self.planner.encoders if self.planner is not None else self.goal_encoders
+        return [source[module_key(k)] for k in self.conditioning_keys]
+
+    def _bf16_stand_ins(self) -> dict[str, nn.Module]:
+        """All step encoders as one grouped bf16 network (common/bf16_inference.py) where their trunks
+        match, else fused per-view copies; the transformer as a bf16 copy."""
+        encoders = [*self._view_encoders(), self.wrist_encoder]
+        if can_group(encoders):
+            stand_ins: dict[str, nn.Module] = {"grouped": GroupedEncoders(encoders)}
+        else:
+            stand_ins = {k: inference_copy(e, "fused") for k, e in zip(self.conditioning_keys, encoders[:-1])}
+            stand_ins["wrist"] = inference_copy(self.wrist_encoder, "fused")
+        stand_ins["transformer"] = Bf16Copy(self.transformer)
+        return stand_ins
+
+    def _encode_step(self, batch: dict[str, Any], stand_ins: dict[str, nn.Module]) -> tuple[Tensor, Tensor]:
+        """Current per-view features (N, V, F) and wrist features (N, F) of one observation."""
+        if "grouped" in stand_ins:
+            images = [batch[k] for k in self.conditioning_keys] + [batch[self.config.wrist_image_key]]
+            *views, wrist = stand_ins["grouped"](images)
+            return torch.stack(views, dim=-2), wrist
+        current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys}, "infer")
+        return current, stand_ins["wrist"](batch[self.config.wrist_image_key])
 
     def _encode_conditioning_views(self, images: dict[str, Tensor], purpose: str = "train") -> Tensor:
         """{view: (N, 3, H, W)} -> (N, V, F) with the planner's (frozen) or GC-BC's encoders."""
@@ -438,9 +471,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
             bank = self._prompt_bank(progress.episode, state.device)
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
         goal = torch.stack(goal_rows)
-        current = self._encode_conditioning_views({k: batch[k] for k in self.conditioning_keys}, "infer")
+        current, wrist_features = self._encode_step(batch, stand_ins)
         conditioning = self._conditioning(current, goal, effector)
-        token = self._tokens(stand_ins["wrist"](batch[cfg.wrist_image_key]), state, conditioning)
+        token = self._tokens(wrist_features, state, conditioning)
         if self._history is None or self._history[0].shape[0] != n:
             # Pad like LeRobot pads training windows at an episode start: copies of the first step.
             self._history = deque([token] * cfg.context_length, maxlen=cfg.context_length)
