@@ -170,6 +170,30 @@ def test_an_interrupted_run_keeps_its_episodes_and_resumes(tmp_path, monkeypatch
     np.testing.assert_allclose(first_action, [0.0, 0.1, 0.0, 0.1], atol=1e-6)
 
 
+def test_a_shard_cache_lets_a_bigger_dataset_reuse_the_episodes_of_a_smaller_one(tmp_path, monkeypatch):
+    cache = tmp_path / "shard_cache"
+    first = FakeExpert()
+    monkeypatch.setattr(robot_demos, "record_episode", first)
+    small = generate_robot_demos(tmp_path / "small", FAST, progress=False, shard_cache=cache)
+    assert small["reused_episodes"] == 0 and len(first.calls) == 4
+    bigger = RobotDemoSettings(tasks=FAST.tasks, episodes_per_task=3, seed=FAST.seed, image_size=16, use_videos=False)
+    second = FakeExpert()
+    monkeypatch.setattr(robot_demos, "record_episode", second)
+    summary = generate_robot_demos(tmp_path / "big", bigger, progress=False, shard_cache=cache)
+    assert second.calls == ["task_2-0002", "task_1-0002"]  # only the episodes the small set lacks
+    assert summary["reused_episodes"] == 4 and summary["new_episodes"] == 2
+    # Same content as generating the big set from scratch.
+    monkeypatch.setattr(robot_demos, "record_episode", FakeExpert())
+    generate_robot_demos(tmp_path / "scratch", bigger, progress=False)
+    big, scratch = _load(tmp_path / "big"), _load(tmp_path / "scratch")
+    np.testing.assert_array_equal(np.asarray(big.hf_dataset[ROBOT_ACTION]), np.asarray(scratch.hf_dataset[ROBOT_ACTION]))
+    assert [e["job"] for e in load_mimicplay_meta(tmp_path / "big")["episodes"]] == [j.name for j in plan_jobs(bigger)]
+    # A cache made with other content settings is refused, naming the difference.
+    other = RobotDemoSettings(tasks=FAST.tasks, episodes_per_task=2, seed=FAST.seed + 1, image_size=16, use_videos=False)
+    with pytest.raises(GenerationError, match="seed"):
+        generate_robot_demos(tmp_path / "other", other, progress=False, shard_cache=cache)
+
+
 def test_an_unfinished_run_with_other_settings_is_refused(tmp_path, monkeypatch):
     root = tmp_path / "demos"
     monkeypatch.setattr(robot_demos, "record_episode", FakeExpert(interrupt_at=1))

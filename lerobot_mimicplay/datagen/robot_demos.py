@@ -12,7 +12,11 @@ When every job is done, LeRobot's `aggregate_datasets` merges the shards *in job
 - resumable: rerunning the same command skips the shards already finished (an interrupted episode
   is redone from its first attempt);
 - no silent overwrite: ROOT or its staging folder made with other settings is refused, with the
-  differences listed.
+  differences listed;
+- reusable: with `--shard-cache DIR` every finished episode is also kept in DIR, and a later run
+  with the same content settings (any task list or episode count) copies the episodes it shares
+  instead of re-simulating them. An episode depends only on (seed, task, index), so a 27-per-task
+  dataset reuses all 20 episodes per task of a 20-per-task one (the study's fair-extra-demos set).
 """
 
 from __future__ import annotations
@@ -191,6 +195,51 @@ def shard_is_done(shard_dir: Path) -> bool:
     return (shard_dir / RECORD_FILE).is_file()
 
 
+def _cache_identity(settings: RobotDemoSettings) -> dict[str, Any]:
+    """What an episode's content depends on: everything but the task list and the episode count."""
+    return {k: v for k, v in settings.identity().items() if k not in ("tasks", "episodes_per_task")}
+
+
+def _open_shard_cache(cache: Path, settings: RobotDemoSettings) -> Path:
+    """Create or check a shard cache; one made with other content settings is refused."""
+    identity = _cache_identity(settings)
+    marker = cache / "settings.json"
+    if marker.is_file():
+        problems = settings_differences(json.loads(marker.read_text()), identity)
+        if problems:
+            raise GenerationError(
+                f"Shard cache '{cache}' holds episodes made with other settings:\n  - " + "\n  - ".join(problems)
+                + "\nPass another --shard-cache (or none) for these settings."
+            )
+    else:
+        cache.mkdir(parents=True, exist_ok=True)
+        marker.write_text(json.dumps(identity, indent=2) + "\n")
+    return cache
+
+
+def _copy_shard(source: Path, target: Path) -> None:
+    """Copy a finished shard so that `target` only ever appears complete (copy, then rename)."""
+    partial = target.with_name(target.name + ".copying")
+    if partial.exists():
+        shutil.rmtree(partial)
+    shutil.copytree(source, partial)
+    partial.rename(target)
+
+
+def _take_from_cache(cache: Path, shards: Path, jobs: list[EpisodeJob]) -> list[EpisodeJob]:
+    """Copy the cached shards of `jobs` into the staging folder; returns those it had."""
+    reused = [job for job in jobs if shard_is_done(cache / job.name) and not (shards / job.name).exists()]
+    for job in reused:
+        _copy_shard(cache / job.name, shards / job.name)
+    return reused
+
+
+def _fill_cache(cache: Path, shards: Path, jobs: list[EpisodeJob]) -> None:
+    for job in jobs:
+        if shard_is_done(shards / job.name) and not shard_is_done(cache / job.name):
+            _copy_shard(shards / job.name, cache / job.name)
+
+
 # --- workers ---------------------------------------------------------------------------------------
 
 
@@ -362,8 +411,10 @@ def generate_robot_demos(
     workers: int = 1,
     repo_id: str | None = None,
     progress: bool = True,
+    shard_cache: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Generate (or finish) the robot-demo dataset at ROOT; returns a summary with timings."""
+    """Generate (or finish) the robot-demo dataset at ROOT; returns a summary with timings.
+    `shard_cache`: a folder of finished episodes shared between runs (see the module docstring)."""
     import os
 
     from tqdm import tqdm
@@ -383,6 +434,8 @@ def generate_robot_demos(
     for leftover in shards.iterdir():  # an episode interrupted before its record: redo it
         if leftover.is_dir() and not shard_is_done(leftover):
             shutil.rmtree(leftover)
+    cache = _open_shard_cache(Path(shard_cache).expanduser().resolve(), settings) if shard_cache else None
+    reused = _take_from_cache(cache, shards, jobs) if cache else []
     pending = [job for job in jobs if not shard_is_done(shards / job.name)]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(pending), desc="robot demos", unit="demo", disable=not progress)
     discarded = 0
@@ -401,6 +454,8 @@ def generate_robot_demos(
             _run_in_workers(pending, settings, shards, min(workers, len(pending)), on_done)
     finally:
         bar.close()
+        if cache:
+            _fill_cache(cache, shards, jobs)  # also after an interruption: finished episodes are kept
     generation_s = time.perf_counter() - started
     merge_started = time.perf_counter()
     merge_shards(root, staging, settings, repo_id)
@@ -409,6 +464,7 @@ def generate_robot_demos(
         "root": str(root),
         "episodes": len(jobs),
         "new_episodes": len(pending),
+        "reused_episodes": len(reused),
         "discarded_attempts": discarded,
         "generation_seconds": generation_s,
         "merge_seconds": merge_s,

@@ -159,9 +159,11 @@ def data_steps(settings: StudySettings, extra_demos_per_task: int | None) -> lis
     generate = script("mimicplay-generate")
     tasks = ",".join(TRAINED_TASKS)
     size = ["--image-size", str(settings.image_size)]
+    # Both robot sets share episodes (seed 0): the fair set copies the first 20 per task from the cache.
+    size_and_cache = [*size, "--shard-cache", str(settings.data("robot_demo_shards"))]
     steps = [
         Step("robot demos", [generate, "robot-demos", "--root", str(settings.data("robot_demos")), "--tasks", tasks,
-                             "--episodes-per-task", str(settings.demos_per_task), "--seed", "0", *size],
+                             "--episodes-per-task", str(settings.demos_per_task), "--seed", "0", *size_and_cache],
              settings.data("robot_demos") / "STUDY_DONE"),
         Step("human play", [generate, "human-play", "--root", str(settings.data("human_play")),
                             "--minutes", str(settings.human_play_minutes), "--seed", "0", *size],
@@ -177,7 +179,8 @@ def data_steps(settings: StudySettings, extra_demos_per_task: int | None) -> lis
         steps.append(
             Step("robot demos + fair extra", [generate, "robot-demos", "--root", str(settings.data("robot_demos_fair")),
                                               "--tasks", tasks, "--episodes-per-task",
-                                              str(settings.demos_per_task + extra_demos_per_task), "--seed", "0", *size],
+                                              str(settings.demos_per_task + extra_demos_per_task), "--seed", "0",
+                                              *size_and_cache],
                  settings.data("robot_demos_fair") / "STUDY_DONE")
         )
     return steps

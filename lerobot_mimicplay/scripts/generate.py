@@ -46,6 +46,11 @@ def add_robot_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-videos", action="store_true", help="store PNG frames instead of MP4 video (faster to read, larger)"
     )
+    parser.add_argument(
+        "--shard-cache",
+        default=None,
+        help="folder keeping every finished episode; later runs with the same settings copy the episodes they share",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -63,7 +68,8 @@ def run_robot_demos(args: argparse.Namespace) -> int:
     )
     try:
         summary = generate_robot_demos(
-            args.root, settings, workers=args.workers, repo_id=args.repo_id, progress=not args.no_progress
+            args.root, settings, workers=args.workers, repo_id=args.repo_id, progress=not args.no_progress,
+            shard_cache=args.shard_cache,
         )
     except KeyboardInterrupt:
         from pathlib import Path
@@ -79,6 +85,7 @@ def run_robot_demos(args: argparse.Namespace) -> int:
         return 0
     print(
         f"Wrote {summary['root']}: {summary['episodes']} episodes ({summary['new_episodes']} new, "
+        f"{summary['reused_episodes']} copied from the shard cache, "
         f"{summary['discarded_attempts']} failed attempts discarded) in {summary['seconds']:.0f} s "
         f"(merge {summary['merge_seconds']:.0f} s): {summary['demos_per_minute']:.2f} demos/minute "
         f"with {args.workers} worker(s)."
