@@ -14,11 +14,12 @@ import numpy as np
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_mimicplay.record import bus
+from lerobot_mimicplay.record.no_calibration import NothingToCalibrate
 from lerobot_mimicplay.record.config_hand_tracker import MimicPlayHandTrackerConfig
 from lerobot_mimicplay.record.stereo_rig import HAND_ACTION_NAMES
 
 
-class MimicPlayHandTracker(Teleoperator):
+class MimicPlayHandTracker(NothingToCalibrate, Teleoperator):
     config_class = MimicPlayHandTrackerConfig
     name = "mimicplay_hand_tracker"
 
@@ -42,16 +43,6 @@ class MimicPlayHandTracker(Teleoperator):
     @property
     def is_connected(self) -> bool:
         return self._detector is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        return None
-
-    def configure(self) -> None:
-        return None
 
     def connect(self, calibrate: bool = True) -> None:
         from lerobot_mimicplay.hand_tracking.detectors import make_detector

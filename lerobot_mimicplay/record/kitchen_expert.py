@@ -7,11 +7,12 @@ from typing import Any
 from lerobot.teleoperators.teleoperator import Teleoperator
 
 from lerobot_mimicplay.record import bus
+from lerobot_mimicplay.record.no_calibration import NothingToCalibrate
 from lerobot_mimicplay.record.config_kitchen_expert import MimicPlayKitchenExpertConfig
 from lerobot_mimicplay.record.kitchen_robot import ACTION_NAMES
 
 
-class MimicPlayKitchenExpert(Teleoperator):
+class MimicPlayKitchenExpert(NothingToCalibrate, Teleoperator):
     config_class = MimicPlayKitchenExpertConfig
     name = "mimicplay_kitchen_expert"
 
@@ -33,16 +34,6 @@ class MimicPlayKitchenExpert(Teleoperator):
     @property
     def is_connected(self) -> bool:
         return self._connected
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        return None
-
-    def configure(self) -> None:
-        return None
 
     def connect(self, calibrate: bool = True) -> None:
         self._connected = True

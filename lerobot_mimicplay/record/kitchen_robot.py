@@ -17,6 +17,7 @@ from lerobot.robots.robot import Robot
 
 from lerobot_mimicplay.constants import CAMERA_LEFT, CAMERA_RIGHT, CAMERA_WRIST
 from lerobot_mimicplay.record import bus
+from lerobot_mimicplay.record.no_calibration import NothingToCalibrate
 from lerobot_mimicplay.record.config_kitchen_robot import MimicPlayKitchenRobotConfig
 from lerobot_mimicplay.record.phases import RecordPhaseWatcher
 
@@ -61,7 +62,7 @@ def sim_calibration(height: int, width: int):
                                for c in (cams[CAMERA_LEFT], cams[CAMERA_RIGHT])))
 
 
-class MimicPlayKitchenRobot(Robot):
+class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
     config_class = MimicPlayKitchenRobotConfig
     name = "mimicplay_kitchen_sim"
 
@@ -96,16 +97,6 @@ class MimicPlayKitchenRobot(Robot):
     @property
     def is_connected(self) -> bool:
         return self.env is not None
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        return None
-
-    def configure(self) -> None:
-        return None
 
     # ---- lifecycle ----------------------------------------------------------------------------------
     def connect(self, calibrate: bool = True) -> None:

@@ -14,13 +14,14 @@ from lerobot.robots.robot import Robot
 
 from lerobot_mimicplay.constants import CAMERA_LEFT, CAMERA_RIGHT
 from lerobot_mimicplay.record import bus
+from lerobot_mimicplay.record.no_calibration import NothingToCalibrate
 from lerobot_mimicplay.record.config_stereo_rig import MimicPlayStereoRigConfig
 
 HAND_ACTION_NAMES = ("hand_x", "hand_y", "hand_z", "hand_valid", "hand_confidence")
 FRAME_INDEX = "frame_index"
 
 
-class MimicPlayStereoRig(Robot):
+class MimicPlayStereoRig(NothingToCalibrate, Robot):
     config_class = MimicPlayStereoRigConfig
     name = "mimicplay_stereo_rig"
 
@@ -49,16 +50,6 @@ class MimicPlayStereoRig(Robot):
     @property
     def is_connected(self) -> bool:
         return bool(self.cameras) and all(camera.is_connected for camera in self.cameras.values())
-
-    @property
-    def is_calibrated(self) -> bool:
-        return True
-
-    def calibrate(self) -> None:
-        return None
-
-    def configure(self) -> None:
-        return None
 
     def connect(self, calibrate: bool = True) -> None:
         from lerobot.cameras.utils import make_cameras_from_configs
