@@ -1,6 +1,6 @@
 """Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
 
-Prints four tables (all numbers measured in this run, on whatever the machine was doing then):
+Prints five tables (all numbers measured in this run, on whatever the machine was doing then):
 
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
@@ -14,6 +14,8 @@ Prints four tables (all numbers measured in this run, on whatever the machine wa
 3. Data loading of goal frames and future trajectories: the policy-side reads (common/frames.py)
    against expressing the trajectory through LeRobot's delta indices.
 4. Peak memory (max RSS of a fresh process) of a training step at batch 16, both stages.
+5. Training steps of both stages in float32 against bf16 autocast (`--policy.use_amp=true`),
+   interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -358,6 +360,64 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
             **{name: statistics.median(t) for name, t in times.items()}}
 
 
+# ------------------------------------------------------------------------- 5. training precision
+def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Training steps of both stages in float32 and under bf16 autocast (what `--policy.use_amp=true`
+    gives on a CPU through accelerate), interleaved step by step on the same batches; the GMM heads
+    and the KL statistics stay float32 in both."""
+    import contextlib
+
+    from lerobot.policies.factory import make_pre_post_processors
+
+    planner_folder = work / "planner_paper"
+    if not planner_folder.exists():
+        _paper_planner(data["human"], data["robot"], planner_folder)
+    out = {}
+    for stage in ("planner", "controller"):
+        policies = {}
+        for precision in ("float32", "bf16 autocast"):
+            torch.manual_seed(0)
+            if stage == "planner":
+                policies[precision] = _paper_planner(data["human"], data["robot"], work / f"planner_{precision[:4]}")
+            else:
+                policies[precision] = _paper_controller(data["robot"], planner_folder, data["prompts"])
+        root = data["human"] if stage == "planner" else data["robot"]
+        dataset, loader = _loader(policies["float32"], root, batch_size, 0)
+        pre, _ = make_pre_post_processors(policies["float32"].config, dataset_stats=dataset.meta.stats)
+        optimizers = {k: torch.optim.AdamW(p.get_optim_params(), lr=1e-4) for k, p in policies.items()}
+        times: dict[str, list[float]] = {k: [] for k in policies}
+        losses: dict[str, list[float]] = {k: [] for k in policies}
+        iterator = iter(loader)
+        for step in range(steps + 1):  # the first round warms up (caches, allocator), not counted
+            try:
+                raw = next(iterator)
+            except StopIteration:
+                iterator = iter(loader)
+                raw = next(iterator)
+            for precision, policy in policies.items():
+                batch = pre(_to_float(dict(raw), dataset))
+                policy.train()
+                context = (torch.autocast("cpu", dtype=torch.bfloat16) if precision != "float32"
+                           else contextlib.nullcontext())
+                start = time.perf_counter()
+                with context:
+                    loss, _ = policy(batch)
+                optimizers[precision].zero_grad()
+                loss.backward()
+                optimizers[precision].step()
+                if step > 0:
+                    times[precision].append(time.perf_counter() - start)
+                    losses[precision].append(loss.item())
+        out[stage] = {
+            precision: {"median_step_s": statistics.median(t), "samples_per_s": batch_size / statistics.median(t),
+                        "losses": losses[precision]}
+            for precision, t in times.items()
+        }
+        out[stage]["speedup_bf16_vs_float32"] = (out[stage]["float32"]["median_step_s"]
+                                                 / out[stage]["bf16 autocast"]["median_step_s"])
+    return out
+
+
 # ------------------------------------------------------------------------------------ 4. memory
 MEMORY_SNIPPET = r"""
 import json, sys, torch
@@ -418,7 +478,7 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=["latency", "training", "loading", "memory"], action="append")
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -429,7 +489,7 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -445,6 +505,8 @@ def main() -> None:
             results["loading"] = bench_loading(data, samples=64)
         if "memory" in parts:
             results["memory"] = bench_memory(data, work)
+        if "precision" in parts:
+            results["precision"] = bench_precision(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -452,6 +514,15 @@ def main() -> None:
             args.json.write_text(json.dumps(results, indent=2))
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def _print_precision(p: dict) -> None:
+    print("training step, float32 vs bf16 autocast (--policy.use_amp=true), batch 16, paper size, interleaved")
+    for stage in ("planner", "controller"):
+        f32, bf16 = p[stage]["float32"], p[stage]["bf16 autocast"]
+        print(f"  {stage:10s} float32 {f32['median_step_s']:.2f} s/step ({f32['samples_per_s']:.2f} samples/s)  "
+              f"bf16 {bf16['median_step_s']:.2f} s/step ({bf16['samples_per_s']:.2f} samples/s)  "
+              f"speed-up {p[stage]['speedup_bf16_vs_float32']:.2f}x")
 
 
 def _print_tables(r: dict) -> None:
@@ -471,6 +542,8 @@ def _print_tables(r: dict) -> None:
               f"{lat['ratio_act_bf16_over_mimicplay_p50']:.2f}); n = {lat['act']['n']} calls each")
         print("  max |action - fused float32 action| over 20 steps (normalised units): "
               + ", ".join(f"{k} {v:.1e}" for k, v in lat["max_action_diff_vs_fused_float32"].items()))
+    if "precision" in r:
+        _print_precision(r["precision"])
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

@@ -113,3 +113,18 @@ def test_training_the_head_fits_a_bimodal_target():
     means = head(features[:1]).means.flatten().sort().values
     assert torch.allclose(means, torch.tensor([-1.0, 1.0]), atol=0.1)
     assert loss.item() < -math.log(2.0)  # far better than a single wide Gaussian
+
+
+def test_head_stays_float32_under_bf16_autocast():
+    """`--policy.use_amp=true` runs the trunks in bf16; the mixture (min std 1e-4) must not."""
+    torch.manual_seed(0)
+    head = GaussianMixtureHead(in_dim=8, out_dim=3, num_modes=4, min_std=1e-4)
+    features = torch.randn(5, 8)
+    target = torch.randn(5, 3)
+    expected = mixture_log_prob(head(features), target)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        params = head(features.to(torch.bfloat16))
+        got = mixture_log_prob(params, target)
+    assert params.means.dtype == params.stds.dtype == params.logits.dtype == torch.float32
+    # Only the bf16 rounding of the *input* features differs.
+    torch.testing.assert_close(got, expected, rtol=0.05, atol=0.05)

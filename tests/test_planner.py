@@ -20,7 +20,7 @@ from torch import distributions as D
 
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
 from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices
-from lerobot_mimicplay.policies.common.kl import domain_feature_kl, feature_statistics, gaussian_kl
+from lerobot_mimicplay.policies.common.kl import VARIANCE_EPS, domain_feature_kl, feature_statistics, gaussian_kl
 from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import MimicPlayPlannerPolicy
 
@@ -248,3 +248,12 @@ def test_far_apart_video_frames_are_decoded_in_separate_runs():
 
     times = {0: 0.0, 1: 0.05, 2: 0.1, 7: 3.0, 8: 3.05, 20: 9.0}
     assert _runs(sorted(times), times.get, 0.25) == [[0, 1, 2], [7, 8], [20]]
+
+
+def test_feature_statistics_are_float32_for_bf16_features():
+    torch.manual_seed(0)
+    features = torch.randn(64, 8) * 0.01 + 3.0  # small spread around a large mean: bf16 variance would be noise
+    mean, var = feature_statistics(features.to(torch.bfloat16))
+    assert mean.dtype == var.dtype == torch.float32
+    reference = features.to(torch.bfloat16).float().var(dim=0, unbiased=False)
+    torch.testing.assert_close(var, reference + VARIANCE_EPS, rtol=1e-3, atol=1e-7)

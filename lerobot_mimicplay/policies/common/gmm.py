@@ -66,6 +66,12 @@ class GaussianMixtureHead(nn.Module):
         self.scales = nn.Linear(in_dim, num_modes * out_dim)
 
     def forward(self, features: Tensor) -> MixtureParams:
+        """Always in float32, also under mixed precision (`--policy.use_amp=true`): log-likelihoods
+        with standard deviations down to `min_std` (1e-4 in the planner) do not survive bfloat16."""
+        with torch.autocast(device_type=features.device.type, enabled=False):
+            return self._params(features.float())
+
+    def _params(self, features: Tensor) -> MixtureParams:
         lead = features.shape[:-1]
         means = self.means(features).view(*lead, self.num_modes, self.out_dim)
         if self.tanh_means:

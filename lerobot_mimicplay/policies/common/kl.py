@@ -20,6 +20,7 @@ def feature_statistics(features: Tensor, eps: float = VARIANCE_EPS) -> tuple[Ten
             f"Feature statistics need at least 2 frames per domain, got {features.shape[0]}: raise the "
             "batch size or `kl_batch_size`."
         )
+    features = features.float()  # batch variances in bfloat16 (mixed precision) lose the KL's signal
     mean = features.mean(dim=0)
     var = features.var(dim=0, unbiased=False) + eps
     return mean, var

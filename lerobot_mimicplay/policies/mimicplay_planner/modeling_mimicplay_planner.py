@@ -249,7 +249,7 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
         if isinstance(out, MixtureParams):
             per_sample = -mixture_log_prob(out, flat_target, dim_mask)
         else:
-            per_sample = ((out - flat_target).square() * dim_mask).sum(1) / dim_mask.sum(1).clamp(min=1)
+            per_sample = ((out.float() - flat_target).square() * dim_mask).sum(1) / dim_mask.sum(1).clamp(min=1)
         weight = sample_valid.to(device).float()
         trajectory_loss = (per_sample * weight).sum() / weight.sum().clamp(min=1)
 
