@@ -7,12 +7,15 @@ the summaries (means over seeds, std, Wilson 95% interval) are derived from them
 from __future__ import annotations
 
 import json
+import logging
 import platform
 import subprocess
 from pathlib import Path
 from typing import Any
 
 from lerobot_mimicplay.evaluation.stats import summarize_seeds
+
+logger = logging.getLogger(__name__)
 
 SUBGOAL = "subgoal_success"
 LONG_HORIZON = "long_horizon_success"
@@ -83,6 +86,19 @@ class StudyResults:
         tmp.write_text(json.dumps(self.data, indent=2))
         tmp.replace(self.path)
         self.path.with_suffix(".md").write_text(markdown_table(self.data["methods"], meta))
+        self._write_bar_chart()
+
+    def _write_bar_chart(self) -> None:
+        """kitchen.png beside the json; only a warning without matplotlib, so the study goes on."""
+        if not self.data["methods"]:
+            return
+        from lerobot_mimicplay.evaluation.figures import FigureDependencyError
+        from lerobot_mimicplay.evaluation.plots import results_bar_chart
+
+        try:
+            results_bar_chart(self.data["methods"], self.path.with_suffix(".png"))
+        except FigureDependencyError as err:  # its message names the extra to install
+            logger.warning("%s not written: %s", self.path.with_suffix(".png"), err)
 
 
 def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any]) -> str:

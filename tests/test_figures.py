@@ -1,0 +1,245 @@
+"""The study's figures on tiny data: bar chart (and its hook in the results file), projection,
+decoded plans, embeddings and the domain-mixing score, rollout GIFs, and the command's errors."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    human_play_root,
+    planner_checkpoint,
+    prompts_root,
+    robot_demos_root,
+    single_thread_torch,
+    tiny_planner_policy,
+)
+from PIL import Image
+
+from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
+from lerobot_mimicplay.evaluation.embeddings import domain_overlap_figure, knn_domain_mixing, latent_plan_tsne_figure
+from lerobot_mimicplay.evaluation.figures import FrameSource, evenly_spaced_frames, load_planner
+from lerobot_mimicplay.evaluation.plans import camera_for_image, decode_plans, decoded_plans_figure, project_points
+from lerobot_mimicplay.evaluation.plots import BAR_CHART_DPI, BAR_CHART_SIZE_IN, results_bar_chart
+from lerobot_mimicplay.evaluation.results import StudyResults, episode_outcome
+from lerobot_mimicplay.evaluation.rollouts import BANNER_PX, rollout_gifs, side_by_side_frames, write_side_by_side_gif
+from lerobot_mimicplay.hand_tracking.calibration import CalibrationError, CameraCalibration
+
+REPO = Path(__file__).resolve().parents[1]
+META = {"recipe": "cpu", "git_commit": "abc", "machine": "test"}
+
+
+def _results(path: Path) -> StudyResults:
+    results = StudyResults(path)
+    results.add("mimicplay", 0, {"task_1": [episode_outcome(3, 3), episode_outcome(1, 3)],
+                                 "unseen_easy": [episode_outcome(0, 3)] * 2})
+    results.add("act", 0, {"task_1": [episode_outcome(0, 3)] * 2})
+    return results
+
+
+def _is_png(path: Path) -> tuple[int, int]:
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with Image.open(path) as image:
+        return image.size
+
+
+# ------------------------------------------------------------------------------------ bar chart
+def test_bar_chart_from_json_is_a_png_of_the_fixed_size(tmp_path):
+    results = _results(tmp_path / "kitchen.json")
+    results.write(META)
+    out = results_bar_chart(tmp_path / "kitchen.json", tmp_path / "bars.png")
+    assert _is_png(out) == (int(BAR_CHART_SIZE_IN[0] * BAR_CHART_DPI), int(BAR_CHART_SIZE_IN[1] * BAR_CHART_DPI))
+    with pytest.raises(ValueError, match="no \\(method, task\\) cell"):
+        results_bar_chart({"mimicplay": {}}, tmp_path / "empty.png")
+    with pytest.raises(FileNotFoundError, match="kitchen_study.py"):
+        results_bar_chart(tmp_path / "missing.json", tmp_path / "x.png")
+
+
+def test_study_results_write_puts_kitchen_png_beside_json_and_md(tmp_path):
+    _results(tmp_path / "kitchen.json").write(META)
+    assert (tmp_path / "kitchen.md").is_file()
+    assert _is_png(tmp_path / "kitchen.png") == (1200, 800)
+
+
+def test_study_results_without_matplotlib_writes_json_md_and_warns(tmp_path, monkeypatch, caplog):
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.setitem(sys.modules, name, None)  # import of these now fails
+    with caplog.at_level(logging.WARNING):
+        _results(tmp_path / "kitchen.json").write(META)
+    assert (tmp_path / "kitchen.json").is_file() and (tmp_path / "kitchen.md").is_file()
+    assert not (tmp_path / "kitchen.png").exists()
+    assert "pip install 'lerobot_policy_mimicplay[study]'" in caplog.text
+
+
+# ----------------------------------------------------------------------------------- projection
+def _side_camera(width: int = 100, height: int = 80) -> CameraCalibration:
+    """A camera at (-1, 0, 0.5) looking along world +x; OpenCV axes: x = -y_world, y = -z_world."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], dtype=float)  # columns: camera x, y, z in world
+    T[:3, 3] = [-1.0, 0.0, 0.5]
+    K = np.array([[200.0, 0, 49.5], [0, 200.0, 39.5], [0, 0, 1]])
+    return CameraCalibration(width, height, K, np.zeros(5), T)
+
+
+def test_projection_of_known_points_lands_on_hand_computed_pixels():
+    camera = _side_camera()
+    # 2 m ahead, 0.3 m to the camera's right (world -y) and 0.2 m up: camera coords (0.3, -0.2, 2).
+    points = np.array([[1.0, -0.3, 0.7], [1.0, 0.0, 0.5], [-2.0, 0.0, 0.5]])
+    uv = project_points(camera, points)
+    np.testing.assert_allclose(uv[0], [49.5 + 200 * 0.15, 39.5 - 200 * 0.1], atol=1e-9)
+    np.testing.assert_allclose(uv[1], [49.5, 39.5], atol=1e-9)  # on the optical axis: principal point
+    assert np.isnan(uv[2]).all()  # behind the camera: no mirrored pixel
+
+
+def test_calibration_is_scaled_to_resized_images_and_other_aspects_refused():
+    camera = _side_camera(200, 160)
+    camera = CameraCalibration(200, 160, np.array([[400.0, 0, 99.5], [0, 400.0, 79.5], [0, 0, 1]]), np.zeros(5),
+                               camera.T_world_camera)
+    half = camera_for_image(camera, "left", 100, 80)
+    uv_full = project_points(camera, np.array([[1.0, -0.3, 0.7]]))[0]
+    uv_half = project_points(half, np.array([[1.0, -0.3, 0.7]]))[0]
+    np.testing.assert_allclose(uv_half, (uv_full + 0.5) / 2 - 0.5, atol=1e-9)
+    with pytest.raises(CalibrationError, match="aspect ratio"):
+        camera_for_image(camera, "left", 100, 100)
+
+
+# -------------------------------------------------------------------------------- decoded plans
+@pytest.fixture(scope="module")
+def mse_planner_checkpoint(tmp_path_factory, human_play_root) -> Path:
+    torch.manual_seed(1)
+    folder = tmp_path_factory.mktemp("ckpt") / "planner_mse" / "pretrained_model"
+    tiny_planner_policy(human_play_root, use_gmm=False).save_pretrained(folder)
+    return folder
+
+
+def test_decoded_plans_are_world_metres_of_the_dataset(planner_checkpoint, robot_demos_root):
+    from lerobot.datasets import LeRobotDataset
+
+    policy = load_planner(planner_checkpoint)
+    source = FrameSource.open(robot_demos_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    frames = evenly_spaced_frames(source, 3, horizon=4, min_future=policy.config.trajectory_points)
+    plans = decode_plans(policy, source, frames, horizon=4, n_samples=5)
+    dataset = LeRobotDataset("local/robot_demos", root=robot_demos_root)
+    for plan, (index, _) in zip(plans, frames):
+        expected = np.stack([dataset[index + 1 + p][OBS_EFFECTOR_POSITION].numpy() for p in range(4)])
+        np.testing.assert_allclose(plan.truth, expected, atol=1e-6)
+        assert plan.truth_valid.all() and plan.samples.shape == (5, 4, 3) and plan.goal_index == index + 4
+        # The point prediction is the policy's own `predict_trajectory` on the same frames.
+        now, goal = dataset[index], dataset[index + 4]
+        batch = {k: now[k][None] for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT, OBS_EFFECTOR_POSITION)}
+        predicted = policy.predict_trajectory(batch, {k: goal[k][None] for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT)})
+        np.testing.assert_allclose(plan.mean, predicted[0].numpy(), atol=1e-5)
+
+
+def test_decoded_plans_figure_for_a_gmm_and_an_mse_variant(planner_checkpoint, mse_planner_checkpoint, robot_demos_root,
+                                                           tmp_path):
+    assert decode_plans(load_planner(mse_planner_checkpoint),
+                        FrameSource.open(robot_demos_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID),
+                        [(0, 40)], horizon=4)[0].samples is None  # MSE head: only the point prediction
+    out = decoded_plans_figure({"gmm": planner_checkpoint, "no_gmm": mse_planner_checkpoint}, robot_demos_root,
+                               tmp_path / "plans.png", n_frames=2, n_samples=4, horizon=4)
+    width, height = _is_png(out)
+    assert width > height  # 4 image columns, 2 rows
+
+
+def test_decoded_plans_refuses_a_missing_checkpoint(tmp_path, robot_demos_root):
+    with pytest.raises(Exception, match="No planner checkpoint"):
+        decoded_plans_figure({"x": tmp_path / "nothing"}, robot_demos_root, tmp_path / "p.png")
+
+
+# ----------------------------------------------------------------------------------- embeddings
+def test_mixing_score_is_one_for_one_distribution_zero_for_separate_and_between_for_partial():
+    rng = np.random.default_rng(0)
+    same = knn_domain_mixing(rng.normal(size=(300, 8)), rng.normal(size=(300, 8)))
+    apart = knn_domain_mixing(rng.normal(size=(300, 8)), rng.normal(size=(300, 8)) + 50.0)
+    # Half of b overlaps a, half is far away: the expected score is 2/3 (see docs/benchmark.md).
+    half = knn_domain_mixing(rng.normal(size=(300, 8)),
+                             np.concatenate([rng.normal(size=(150, 8)), rng.normal(size=(150, 8)) + 50.0]))
+    assert same == pytest.approx(1.0, abs=0.1)
+    assert apart == 0.0
+    assert 0.55 < half < 0.8
+    with pytest.raises(ValueError, match="same D"):
+        knn_domain_mixing(np.zeros((5, 2)), np.zeros((5, 3)))
+
+
+def test_embedding_figures_on_tiny_data(planner_checkpoint, mse_planner_checkpoint, human_play_root, robot_demos_root,
+                                        tmp_path):
+    tasks_png = latent_plan_tsne_figure(planner_checkpoint, robot_demos_root, tmp_path / "tasks.png", per_episode=8,
+                                        horizon=4)
+    _is_png(tasks_png)
+    result = domain_overlap_figure({"kl": planner_checkpoint, "no_kl": mse_planner_checkpoint}, human_play_root,
+                                   robot_demos_root, tmp_path / "domains.png", count=30, reference="no_kl")
+    _is_png(tmp_path / "domains.png")
+    assert json.loads((tmp_path / "domains.json").read_text()) == result
+    assert set(result["scores"]) == {"kl", "no_kl"} and result["frames_per_domain"] == 30
+    assert result["relative_difference"]["kl"] == pytest.approx(result["scores"]["kl"] / result["scores"]["no_kl"] - 1)
+
+
+# --------------------------------------------------------------------------------- rollout GIFs
+def _striped_frames(count: int, height: int, width: int) -> list[np.ndarray]:
+    frames = [np.zeros((height, width, 3), np.uint8) for _ in range(count)]
+    for i, frame in enumerate(frames):
+        frame[:, (3 * i) % width : (3 * i) % width + 3] = 255  # every frame differs
+    return frames
+
+
+def test_side_by_side_frames_share_the_rollout_clock():
+    rollout = _striped_frames(10, 16, 48)
+    prompt = _striped_frames(8, 32, 32)  # 10 fps against 20: each prompt frame shows twice
+    frames = side_by_side_frames(rollout, 20, prompt, 10)
+    assert len(frames) == 16 and frames[0].shape == (16, 48 + 16, 3)  # prompt scaled to the rollout's height
+    np.testing.assert_array_equal(frames[15][:, :48], rollout[-1])  # the shorter video holds its last frame
+
+
+def test_gif_is_subsampled_to_max_frames_at_real_time_speed(tmp_path):
+    out = write_side_by_side_gif(_striped_frames(40, 16, 48), 20, _striped_frames(40, 16, 16), 20, tmp_path / "a.gif",
+                                 max_frames=10)
+    with Image.open(out) as gif:
+        assert gif.n_frames == 10 and gif.size == (64, 16 + BANNER_PX)
+        assert gif.info["duration"] == 200  # every 4th frame of a 20 fps video
+
+
+def test_rollout_gif_from_lerobot_eval_layout_and_prompt_dataset(prompts_root, tmp_path):
+    from lerobot.utils.io_utils import write_video
+
+    video = tmp_path / "eval" / "videos" / "mimicplay_kitchen_1" / "eval_episode_0.mp4"  # task_2 = task_id 1
+    video.parent.mkdir(parents=True)
+    write_video(str(video), _striped_frames(30, 32, 96), 20)
+    (gif,) = rollout_gifs(tmp_path / "eval", prompts_root, tmp_path / "gifs", ["task_2"])
+    with Image.open(gif) as image:
+        # The prompt episode has 40 frames at the same 20 fps: 40 frames, rollout width + prompt width.
+        assert image.n_frames == 40 and image.size == (96 + 32, 32 + BANNER_PX)
+    assert gif.stat().st_size < 3_000_000
+    with pytest.raises(FileNotFoundError, match="lerobot-eval"):
+        rollout_gifs(tmp_path / "eval", prompts_root, tmp_path / "gifs", ["task_3"])
+
+
+# ------------------------------------------------------------------------------------- command
+def _figures_command():
+    spec = importlib.util.spec_from_file_location("kitchen_figures", REPO / "benchmarks" / "kitchen_figures.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_command_names_the_missing_checkpoint_and_the_command_that_makes_it(tmp_path, capsys):
+    command = _figures_command()
+    with pytest.raises(SystemExit, match="kitchen_study.py --methods mimicplay --seeds 0") as error:
+        command.main(["--plans", "--work-dir", str(tmp_path)])
+    assert str(tmp_path / "runs" / "mimicplay" / "seed_0" / "planner") in str(error.value)
+    # With no figure chosen it draws what it can and reports the rest.
+    assert command.main(["--work-dir", str(tmp_path), "--results", str(tmp_path / "none.json")]) == 1
+    assert capsys.readouterr().err.count("skipped") == 4
+
+
+def test_command_draws_the_bar_chart_beside_the_results(tmp_path):
+    _results(tmp_path / "kitchen.json").write(META)
+    (tmp_path / "kitchen.png").unlink()
+    assert _figures_command().main(["--bars", "--results", str(tmp_path / "kitchen.json")]) == 0
+    _is_png(tmp_path / "kitchen.png")
