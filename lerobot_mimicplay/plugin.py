@@ -15,6 +15,9 @@ ENV_TYPES = ("mimicplay_kitchen",)
 _CONFIG_MODULES = (
     "lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner",
     "lerobot_mimicplay.policies.mimicplay.configuration_mimicplay",
+    # Its processor step `mimicplay_split_packed_state` is looked up by name in LeRobot's step registry
+    # whenever a checkpoint's policy_preprocessor.json loads, with or without the policy.
+    "lerobot_mimicplay.policies.mimicplay.processor_mimicplay",
     "lerobot_mimicplay.envs.configs",
     # Recording with lerobot-record (issue 4): cameras, robots and teleoperators of record/.
     "lerobot_mimicplay.record.config_video_camera",

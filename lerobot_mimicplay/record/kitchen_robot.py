@@ -5,6 +5,11 @@ the env's state (TCP position, quaternion, gripper), the effector position and t
 (`is_success`, `num_completed_subgoals`, used to cut demos at success when converting). Action: the
 env's 7-d action, or LeRobot's keyboard_ee / gamepad deltas (`action_mode=ee_delta_xyz`), so a
 person can drive it instead of the scripted expert. Episodes: see `phases.py`.
+
+With `rollout_names` the same robot runs under `lerobot-rollout`: state and effector scalars become
+`<name>.pos` and the actions `<name>.vel`, the only scalars LeRobot 0.6.1's rollout routes, so the
+policy gets `observation.state` = [8 state values, effector x, y, z] (split again by the policy's
+pre-processor, `processor_mimicplay.py`).
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ PROGRESS_NAMES = ("is_success", "num_completed_subgoals")
 ACTION_NAMES = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")
 KEYBOARD_ACTION_NAMES = ("delta_x", "delta_y", "delta_z", "gripper")
 ACTION_MODES = ("ee_7d", "ee_delta_xyz")
+ROLLOUT_OBSERVATION_SUFFIX = ".pos"  # lerobot-rollout routes scalars ending in .pos / .vel only
+ROLLOUT_ACTION_SUFFIX = ".vel"  # the 7 commands are rates (deltas per step), not target positions
 
 
 def keyboard_to_env_actions(actions: np.ndarray, initial_gripper: float = 1.0) -> np.ndarray:
@@ -73,6 +80,12 @@ class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
         from lerobot_mimicplay.envs.tasks import get_task
 
         get_task(config.task)  # a clear error for an unknown task, before anything starts
+        if config.rollout_names and config.action_mode != "ee_7d":
+            raise ValueError("rollout_names carries a policy's 7-d action: use it with action_mode=ee_7d.")
+        suffix, action_suffix = (ROLLOUT_OBSERVATION_SUFFIX, ROLLOUT_ACTION_SUFFIX) if config.rollout_names else ("", "")
+        self._state_names = tuple(name + suffix for name in STATE_NAMES)
+        self._effector_names = tuple(name + suffix for name in EFFECTOR_NAMES)
+        self._ee_action_names = tuple(name + action_suffix for name in ACTION_NAMES)
         self.config = config
         self.env = None
         self.cameras: dict[str, Any] = {}  # lerobot-record sizes its image writer by len(robot.cameras)
@@ -82,16 +95,19 @@ class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
         self._obs: dict[str, Any] | None = None
         self._info: dict[str, Any] = {}
         self._gripper = 1.0
+        self._actions_applied = 0
+        self._tcp_path = 0.0  # metres travelled by the TCP since connect
 
     # ---- features ---------------------------------------------------------------------------------
     @property
     def observation_features(self) -> dict:
         size = (self.config.image_size, self.config.image_size, 3)
-        return {**{camera: size for camera in CAMERAS}, **{n: float for n in (*STATE_NAMES, *EFFECTOR_NAMES, *PROGRESS_NAMES)}}
+        scalars = (*self._state_names, *self._effector_names, *PROGRESS_NAMES)
+        return {**{camera: size for camera in CAMERAS}, **{n: float for n in scalars}}
 
     @property
     def action_features(self) -> dict:
-        names = ACTION_NAMES if self.config.action_mode == "ee_7d" else KEYBOARD_ACTION_NAMES
+        names = self._ee_action_names if self.config.action_mode == "ee_7d" else KEYBOARD_ACTION_NAMES
         return {name: float for name in names}
 
     @property
@@ -131,8 +147,8 @@ class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
         state = np.asarray(obs["agent_pos"], dtype=float)
         effector = np.asarray(obs["effector_position"], dtype=float)
         values = {**{camera: obs["pixels"][camera] for camera in CAMERAS},
-                  **dict(zip(STATE_NAMES, map(float, state), strict=True)),
-                  **dict(zip(EFFECTOR_NAMES, map(float, effector), strict=True)),
+                  **dict(zip(self._state_names, map(float, state), strict=True)),
+                  **dict(zip(self._effector_names, map(float, effector), strict=True)),
                   "is_success": float(bool(info.get("is_success", False))),
                   "num_completed_subgoals": float(info.get("num_completed_subgoals", 0))}
         return values
@@ -141,11 +157,15 @@ class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
         if self.env is None:
             raise ConnectionError(f"{self} is not connected.")
         if self.config.action_mode == "ee_7d":
-            missing = [name for name in ACTION_NAMES if name not in action]
+            names = self._ee_action_names
+            missing = [name for name in names if name not in action]
             if missing:
-                raise ValueError(f"{self} needs the action entries {list(ACTION_NAMES)}; missing {missing}. For LeRobot's "
-                                 "keyboard_ee or gamepad teleoperators pass --robot.action_mode=ee_delta_xyz.")
-            env_action = np.array([float(action[name]) for name in ACTION_NAMES])
+                hint = (" (lerobot-rollout sends `.pos` targets when returning to the start pose, which a sim "
+                        "driven by deltas cannot follow: pass --return_to_initial_position=false)"
+                        if self.config.rollout_names else
+                        ". For LeRobot's keyboard_ee or gamepad teleoperators pass --robot.action_mode=ee_delta_xyz")
+                raise ValueError(f"{self} needs the action entries {list(names)}; missing {missing}{hint}.")
+            env_action = np.array([float(action[name]) for name in names])
         else:
             missing = [name for name in KEYBOARD_ACTION_NAMES[:3] if name not in action]
             if missing:
@@ -154,11 +174,16 @@ class MimicPlayKitchenRobot(NothingToCalibrate, Robot):
                               float(action.get("gripper", 1.0))]])
             env_action = keyboard_to_env_actions(keys, self._gripper)[0]
             self._gripper = float(env_action[6])
+        before = np.asarray(self._obs["agent_pos"][:3], dtype=float)
         self._obs, _, _, _, self._info = self.env.step(env_action)
+        self._actions_applied += 1
+        self._tcp_path += float(np.linalg.norm(np.asarray(self._obs["agent_pos"][:3], dtype=float) - before))
         return action
 
     def disconnect(self) -> None:
-        if not self._watcher.seen_any:
+        logger.info("%s: %d actions applied since connect; the TCP travelled %.4f m.", self, self._actions_applied,
+                    self._tcp_path)
+        if not self._watcher.seen_any and not self.config.rollout_names:
             logger.info("%s: no lerobot-record episode announcement was seen; the env was reset once at connect.", self)
         self._watcher.remove()
         if self.env is not None:

@@ -38,6 +38,28 @@ ACTION_SELECTION = ("mode", "sample")
 INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")  # mirrors common/vision.py (kept import-light)
 
 
+EFFECTOR_DIM = 3
+
+
+def check_packed_layout(state_indices: list[int], effector_indices: list[int], state_dim: int | None) -> None:
+    """Refuse a packed-state layout that cannot be right (see `packed_state_indices` below);
+    `state_dim` None skips the state length check (unknown before the features are)."""
+    fix = "list the positions of these values inside the robot's packed observation.state"
+    for name, indices, size in (
+        ("packed_state_indices", state_indices, state_dim),
+        ("packed_effector_indices", effector_indices, EFFECTOR_DIM),
+    ):
+        if any(not isinstance(i, int) or isinstance(i, bool) or i < 0 for i in indices):
+            raise ValueError(f"{name} must hold non-negative integer positions, got {indices}: {fix}.")
+        if size is not None and len(indices) != size:
+            raise ValueError(f"{name} needs {size} positions (one per value), got {len(indices)}: {indices}; {fix}.")
+        if len(set(indices)) != len(indices):
+            raise ValueError(f"{name} repeats a position: {indices}; {fix}.")
+    shared = sorted(set(state_indices) & set(effector_indices))
+    if shared:
+        raise ValueError(f"packed_state_indices and packed_effector_indices share the positions {shared}; {fix}.")
+
+
 @LRSchedulerConfig.register_subclass("mimicplay_step_decay")
 @dataclass
 class StepDecaySchedulerConfig(LRSchedulerConfig):
@@ -130,6 +152,17 @@ class MimicPlayConfig(PreTrainedConfig):
 
     video_backend: str | None = None
 
+    # A real robot under `lerobot-rollout` can only deliver scalars, packed in one `observation.state`
+    # (LeRobot 0.6.1 routes the robot's `.pos`/`.vel` scalars there, in the robot's feature order, and
+    # passes no names to the policy). When a batch has no `effector_key` and its state is longer than
+    # the policy's, the pre-processor (processor_mimicplay.py) splits it: the state is the packed
+    # values at `packed_state_indices` (one per state value, 8 for the contract's TCP pose + gripper),
+    # the effector position those at `packed_effector_indices` (3, world frame of the calibration).
+    # Unset (default): the packed vector must be exactly [state..., effector x, y, z]. Saved with the
+    # processor in policy_preprocessor.json at training (see docs/policies.md, "Video prompting").
+    packed_state_indices: list[int] | None = None
+    packed_effector_indices: list[int] | None = None
+
     # Proprioception and actions are MIN_MAX-normalised; the effector position (planner input)
     # stays in world-frame metres, the planner's frame (see processor_mimicplay.py).
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -167,6 +200,14 @@ class MimicPlayConfig(PreTrainedConfig):
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got '{value}'.")
+        if (self.packed_state_indices is None) != (self.packed_effector_indices is None):
+            raise ValueError(
+                "Set packed_state_indices and packed_effector_indices together (or neither: the packed "
+                f"observation.state is then [state..., effector x, y, z]); got packed_state_indices="
+                f"{self.packed_state_indices}, packed_effector_indices={self.packed_effector_indices}."
+            )
+        if self.packed_effector_indices is not None:
+            check_packed_layout(self.packed_state_indices, self.packed_effector_indices, None)
         if self.prompt_goal_gap < 0 or self.prompt_search_window < 1 or self.prompt_max_wait < 0:
             raise ValueError("Need prompt_goal_gap >= 0, prompt_search_window >= 1 and prompt_max_wait >= 0.")
 
@@ -195,6 +236,10 @@ class MimicPlayConfig(PreTrainedConfig):
             raise ValueError(
                 f"mimicplay needs the features {missing}, which this dataset / env lacks; robot demos from "
                 "`mimicplay-generate robot-demos` have them (docs/architecture.md)."
+            )
+        if self.packed_state_indices is not None:
+            check_packed_layout(
+                self.packed_state_indices, self.packed_effector_indices, self.input_features[self.state_key].shape[0]
             )
 
     @property

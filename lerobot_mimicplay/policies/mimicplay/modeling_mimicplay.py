@@ -42,6 +42,7 @@ from .configuration_mimicplay import MimicPlayConfig
 from .feature_cache import FrameFeatureCache
 from .gpt import CausalTransformer
 from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
+from .processor_mimicplay import PACKED_LAYOUT_KEY, SPLIT_PACKED_STATE_STEP, packed_layout
 from .prompting import PromptLibrary, PromptProgress
 
 logger = logging.getLogger(__name__)
@@ -463,7 +464,20 @@ class MimicPlayPolicy(PreTrainedPolicy):
             )
         tasks = [tasks] * n if isinstance(tasks, str) else list(tasks)
         if cfg.effector_key not in batch:
-            raise ValueError(f"mimicplay needs '{cfg.effector_key}' in the observation to follow the prompt video.")
+            raise ValueError(
+                f"mimicplay needs '{cfg.effector_key}' in the observation to follow the prompt video: as its own "
+                f"key, or packed after the state in '{cfg.state_key}' (then the pre-processor's "
+                f"'{SPLIT_PACKED_STATE_STEP}' step splits it; docs/policies.md, 'Video prompting')."
+            )
+        used = batch.get(PACKED_LAYOUT_KEY)
+        if used is not None and used != packed_layout(cfg.packed_state_indices, cfg.packed_effector_indices):
+            raise ValueError(
+                f"The pre-processor split the packed '{cfg.state_key}' with the layout saved in policy_preprocessor.json "
+                f"({used}), but this policy's config says {packed_layout(cfg.packed_state_indices, cfg.packed_effector_indices)}. "
+                f"LeRobot loads processor steps from that file and does not pass --policy.* overrides to them: set the "
+                f"layout in the '{SPLIT_PACKED_STATE_STEP}' entry of policy_preprocessor.json (state_indices, "
+                "effector_indices) and in config.json alike."
+            )
         effector = batch[cfg.effector_key]
         goal_rows = []
         for env, task in enumerate(tasks):

@@ -70,19 +70,23 @@ class PromptLibrary:
         self._episode_tasks: list[tuple[int, list[str]]] = [
             (int(episode), list(tasks)) for episode, tasks in zip(episodes["episode_index"], episodes["tasks"])
         ]
+        # Prompts from `mimicplay-generate prompts` carry the task description as LeRobot's task string
+        # and the short task name (`task_2`) in meta/mimicplay.json: both find the episode.
+        self._episode_names = _episode_task_names(Path(root))
 
     @property
     def root(self) -> Path:
         return self.frames.root
 
     def known_tasks(self) -> list[str]:
-        return sorted({task for _, tasks in self._episode_tasks for task in tasks})
+        return sorted({task for _, tasks in self._episode_tasks for task in tasks} | set(self._episode_names.values()))
 
     def episode_for(self, task: str) -> int:
         """The first episode whose task list contains `task` (exact, then case/space-insensitive)."""
         for matches in (lambda t: t == task, lambda t: normalise_task(t) == normalise_task(task)):
             for episode, tasks in self._episode_tasks:
-                if any(matches(t) for t in tasks):
+                name = self._episode_names.get(episode)
+                if any(matches(t) for t in tasks) or (name is not None and matches(name)):
                     return episode
         raise UnknownTaskError(
             f"No prompt video for task '{task}' in prompt dataset '{self.root}'. Known tasks: {self.known_tasks()}. "
@@ -146,6 +150,17 @@ class PromptProgress:
         self.steps += 1
         self.history.append(goal)
         return goal
+
+
+def _episode_task_names(root: Path) -> dict[int, str]:
+    """{episode index: task name} from the `episodes` records of meta/mimicplay.json, where present."""
+    import json
+
+    from lerobot_mimicplay.constants import MIMICPLAY_META_FILE
+
+    meta = root / MIMICPLAY_META_FILE
+    records = json.loads(meta.read_text()).get("episodes", []) if meta.is_file() else []
+    return {int(r["episode_index"]): str(r["task_name"]) for r in records if "episode_index" in r and "task_name" in r}
 
 
 def _dataset_features(root: Path) -> dict:
