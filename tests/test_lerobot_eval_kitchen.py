@@ -81,3 +81,23 @@ def test_lerobot_eval_reports_success_per_task_and_writes_videos(trained_act, co
     assert sorted(r["task"] for r in records) == sorted(tasks)
     assert all(r["steps"] == 6 and r["num_completed_subgoals"] == 0 for r in records)
     assert {TASK_NAMES[i] for i in per_task} == set(tasks)
+
+
+def test_two_async_envs_log_each_episode_once(trained_act, console_script_path):
+    """The study evaluates with two envs in subprocesses: every episode is logged exactly once, by
+    its own process, with distinct held-out seeds."""
+    work, checkpoint = trained_act
+    _run(
+        [console_script_path("lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=mimicplay_kitchen",
+         "--env.task=task_2", "--env.episode_length=5", f"--env.observation_height={IMAGE_SIZE}",
+         f"--env.observation_width={IMAGE_SIZE}", "--env.episode_log_dir=episodes_async", "--eval.n_episodes=4",
+         "--eval.batch_size=2", "--eval.use_async_envs=true", "--policy.device=cpu", "--output_dir=eval_async"],
+        work, timeout=400,
+    )
+    info = json.loads((work / "eval_async" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 4
+    logs = sorted((work / "episodes_async").glob("*.jsonl"))
+    assert len(logs) == 2  # one file per env process
+    records = [json.loads(line) for log in logs for line in log.read_text().splitlines()]
+    assert len(records) == 4 and all(r["task"] == "task_2" and r["steps"] == 5 for r in records)
+    assert len({r["seed"] for r in records}) == 4

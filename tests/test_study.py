@@ -35,6 +35,8 @@ def test_cells_chain_planner_controller_eval(tmp_path):
     assert f"--policy.planner_path={study.trained_model(steps[0].output_dir)}" in controller
     assert "--env.task=task_1,task_2,task_3,unseen_easy,unseen_medium,unseen_hard" in evaluation
     assert "--env.episode_log_dir=" in evaluation and "prompts/robot" in evaluation
+    assert "--eval.batch_size=2 --eval.use_async_envs=true" in evaluation  # 20 episodes: two envs
+    assert study.eval_parallelism(3) == ["--eval.batch_size=1"]
 
     human = study.cell_steps(settings, study.METHODS["mimicplay_human_prompt"], seed=1)
     assert [s.name for s in human] == ["eval"]  # evaluates mimicplay's controller, trains nothing

@@ -124,6 +124,15 @@ def train_step(settings: StudySettings, name: str, config: str, dataset: str, ou
     return Step(name, command, output_dir / "STUDY_DONE", output_dir)
 
 
+def eval_parallelism(n_episodes: int) -> list[str]:
+    """Two envs in subprocesses when the episodes split evenly: 3.3x the env-steps/s of one env in
+    the policy's process on 2 cores, where the renderer and torch's spinning OpenMP threads compete
+    (`python benchmarks/bench_eval.py`, docs/benchmark.md "Compute budget")."""
+    if n_episodes % 2:
+        return ["--eval.batch_size=1"]
+    return ["--eval.batch_size=2", "--eval.use_async_envs=true"]
+
+
 def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]:
     """Train (planner, controller) unless the method evaluates another's, then evaluate all tasks."""
     base = run_dir(settings, method, seed)
@@ -145,7 +154,7 @@ def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]
         "--env.type=mimicplay_kitchen", f"--env.task={','.join(ALL_TASKS)}",
         f"--env.observation_height={settings.image_size}", f"--env.observation_width={settings.image_size}",
         f"--env.episode_log_dir={eval_dir / 'episodes'}",
-        f"--eval.n_episodes={settings.eval_episodes}", "--eval.batch_size=1",
+        f"--eval.n_episodes={settings.eval_episodes}", *eval_parallelism(settings.eval_episodes),
         f"--seed={EVAL_SEED_BASE + 1000 * seed}", f"--output_dir={eval_dir}",
     ]
     if method.controller_config in PROMPTED:

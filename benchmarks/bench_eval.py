@@ -1,0 +1,110 @@
+"""Evaluation throughput of `lerobot-eval` on the sim kitchen with a paper-size MimicPlay policy.
+
+The kitchen study spends most of its time in evaluation (120 episodes of up to 1200 steps per
+method and seed), so how `lerobot-eval` is run matters more than any other setting. This script
+trains paper-size checkpoints for one step (speed does not depend on the weights), then runs the
+real `lerobot-eval` CLI with several `--eval.batch_size` / `--eval.use_async_envs` settings on the
+same episodes and prints env-steps per second of wall time, start-up excluded (a short run with the
+same setting measures the start-up).
+
+    python benchmarks/bench_eval.py --prompts /work/study/data/prompts/robot
+    python benchmarks/bench_eval.py --prompts DIR --settings 1:sync 2:async --episode-length 200
+
+`--prompts` is a prompt dataset made by `mimicplay-generate prompts` (its `robot/` or `human/` folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "tests"))  # the synthetic-dataset helper shared with the tests
+
+
+def _script(name: str) -> str:
+    return str(Path(sys.executable).parent / name)
+
+
+def _run(command: list[str], cwd: Path) -> float:
+    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
+    start = time.perf_counter()
+    result = subprocess.run(command, cwd=cwd, capture_output=True, text=True, env=env)
+    if result.returncode != 0:
+        raise RuntimeError(f"{' '.join(command[:2])} failed:\n{result.stderr[-3000:]}")
+    return time.perf_counter() - start
+
+
+def _checkpoints(work: Path, prompts: Path) -> Path:
+    """One-step paper-size planner + controller trained with the cpu recipes on synthetic 84x84 data."""
+    from policy_data import make_human_play, make_robot_demos
+
+    spec = {"image_size": 84, "episodes": 3, "frames_per_episode": 80, "use_videos": False}
+    robot = make_robot_demos(work / "robot_demos", **spec)
+    human = make_human_play(work / "human_play", **spec)
+    common = ["--steps=1", "--save_freq=1", "--batch_size=2", "--num_workers=0", "--policy.push_to_hub=false",
+              "--wandb.enable=false", "--policy.goal_horizon_min=5", "--policy.goal_horizon_max=20"]
+    _run([_script("lerobot-train"), f"--config_path={REPO / 'configs/policy/planner_cpu.json'}",
+          f"--dataset.root={human}", "--dataset.repo_id=local/human_play", f"--output_dir={work / 'planner'}",
+          f"--policy.kl_robot_dataset_root={robot}", *common], work)
+    planner = work / "planner" / "checkpoints" / "last" / "pretrained_model"
+    _run([_script("lerobot-train"), f"--config_path={REPO / 'configs/policy/controller_cpu.json'}",
+          f"--dataset.root={robot}", "--dataset.repo_id=local/robot_demos", f"--output_dir={work / 'controller'}",
+          f"--policy.planner_path={planner}", f"--policy.prompt_dataset_root={prompts}", *common], work)
+    return work / "controller" / "checkpoints" / "last" / "pretrained_model"
+
+
+def _eval(checkpoint: Path, work: Path, task: str, episodes: int, length: int, batch: int, use_async: bool) -> float:
+    out = work / f"eval_{batch}_{use_async}_{episodes}_{length}_{time.monotonic_ns()}"
+    return _run([
+        _script("lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=mimicplay_kitchen", f"--env.task={task}",
+        f"--env.episode_length={length}", "--env.observation_height=84", "--env.observation_width=84",
+        f"--eval.n_episodes={episodes}", f"--eval.batch_size={batch}", f"--eval.use_async_envs={str(use_async).lower()}",
+        "--policy.device=cpu", f"--output_dir={out}", "--seed=100000",
+    ], work)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--prompts", type=Path, required=True, help="prompt dataset (PROMPTS/robot)")
+    parser.add_argument("--task", default="task_1")
+    parser.add_argument("--episodes", type=int, default=4)
+    parser.add_argument("--episode-length", type=int, default=200)
+    parser.add_argument("--settings", nargs="+", default=["1:sync", "2:sync", "2:async"],
+                        help="BATCH:sync|async pairs to compare")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    if not (args.prompts / "meta" / "info.json").is_file():
+        raise SystemExit(f"--prompts {args.prompts} is not a LeRobotDataset: make one with `mimicplay-generate prompts`.")
+    work = Path(tempfile.mkdtemp(prefix="bench_eval_"))
+    try:
+        checkpoint = _checkpoints(work, args.prompts.resolve())
+        results = {"load_average_at_start": list(os.getloadavg()), "episodes": args.episodes,
+                   "episode_length": args.episode_length, "task": args.task, "settings": {}}
+        for setting in args.settings:
+            batch, mode = setting.split(":")
+            batch, use_async = int(batch), mode == "async"
+            startup = _eval(checkpoint, work, args.task, batch, 2, batch, use_async)  # one 2-step round
+            total = _eval(checkpoint, work, args.task, args.episodes, args.episode_length, batch, use_async)
+            steps = args.episodes * args.episode_length
+            rate = steps / max(total - startup, 1e-9)
+            results["settings"][setting] = {"wall_s": total, "startup_s": startup, "env_steps_per_s": rate}
+            print(f"batch {batch} {mode:5s}: {total:6.1f} s for {steps} env-steps (start-up {startup:.1f} s) "
+                  f"-> {rate:5.1f} env-steps/s, {1000 / rate:5.1f} ms per env-step", flush=True)
+        results["load_average_at_end"] = list(os.getloadavg())
+        print(f"load average at start {results['load_average_at_start']}, at end {results['load_average_at_end']}")
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=2))
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
