@@ -57,3 +57,17 @@ def test_report_reads_lerobot_eval_info(tmp_path: Path):
     assert report["per_task"] == {"task_1": 100.0, "task_2": 0.0}
     path = demo.write_report(report, settings)
     assert "50.0%" in path.read_text() and "v0.mp4" in path.read_text()
+
+
+def test_stage_environment_defaults_yield_to_the_users(tmp_path: Path, monkeypatch):
+    settings = demo.DemoSettings(out=tmp_path)
+    dump = "import json, os, pathlib; pathlib.Path(r'{out}').write_text(json.dumps(dict(os.environ)))"
+    stage = _stage("env", "env.json", dump)
+    stage.environment = {"OMP_WAIT_POLICY": "PASSIVE", "MIMICPLAY_DEMO_PROBE": "default"}
+    monkeypatch.setenv("MIMICPLAY_DEMO_PROBE", "users")
+    monkeypatch.delenv("OMP_WAIT_POLICY", raising=False)
+    demo.run_stage(stage, settings, {}, tmp_path)
+    seen = json.loads((tmp_path / "env.json").read_text())
+    assert seen["OMP_WAIT_POLICY"] == "PASSIVE" and seen["MIMICPLAY_DEMO_PROBE"] == "users"
+    evaluation = next(s for s in demo.build_stages() if s.name == "evaluation")
+    assert evaluation.environment == {"OMP_WAIT_POLICY": "PASSIVE"}

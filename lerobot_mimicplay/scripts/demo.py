@@ -84,6 +84,7 @@ class Stage:
     command: Callable[[DemoSettings], list[str]]
     needs: tuple[str, ...] = ()
     generate_subcommand: str | None = None  # a `mimicplay-generate` subcommand the stage calls
+    environment: dict[str, str] = field(default_factory=dict)  # defaults for the command's env vars
     status: str = "pending"
     seconds: float = 0.0
     detail: str = ""
@@ -178,6 +179,10 @@ def build_stages() -> list[Stage]:
                 f"--output_dir={s.eval_dir}", f"--seed={s.seed + 10_000}",
             ],
             needs=("stage 2: plan-guided controller",),
+            # One env in the policy's process: torch's OpenMP threads spin after each operator and
+            # slow MuJoCo's software renderer; passive waiting took an env-step from 127.6 to
+            # 86.8 ms here (benchmarks/bench_eval.py, docs/benchmark.md "Compute budget").
+            environment={"OMP_WAIT_POLICY": "PASSIVE"},
         ),
     ]
 
@@ -213,7 +218,7 @@ def run_stage(stage: Stage, settings: DemoSettings, done: dict[str, bool], log_d
     print(f"\n==> {stage.name}\n    {' '.join(command)}\n    log: {log_file}", flush=True)
     start = time.perf_counter()
     with open(log_file, "w") as log:
-        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        result = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env={**stage.environment, **os.environ, "HF_HUB_OFFLINE": "1"})
     stage.seconds = time.perf_counter() - start
     if result.returncode != 0 or not output.exists():
         stage.status, stage.detail = "FAILED", f"exit {result.returncode}, see {log_file}"
