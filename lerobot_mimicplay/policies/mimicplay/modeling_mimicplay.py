@@ -208,27 +208,27 @@ class MimicPlayPolicy(PreTrainedPolicy):
         """Gradient-free module copies: for training the frozen planner's encoders (float32, fused
         unless acceleration is "none"); for inference every encoder and the transformer, as
         configured (see `inference_acceleration`)."""
+        if purpose in self._stand_ins:
+            return self._stand_ins[purpose]
         device = next(self.parameters()).device
         acceleration = resolve_acceleration(self.config.inference_acceleration, device)
         if purpose == "train":
             if self.planner is None or acceleration == "none":
                 return None
             acceleration = "fused"  # float32 features; compiled graphs would recompile per frame count
-        if purpose not in self._stand_ins:
-            if purpose == "infer" and acceleration == "bf16":
-                self._stand_ins[purpose] = self._bf16_stand_ins()
-                return self._stand_ins[purpose]
-            per_view = "fused" if acceleration == "bf16" else acceleration
-            if self.planner is not None:
-                stand_ins = self.planner.stand_in_encoders(per_view)
-            else:
-                stand_ins = {k: inference_copy(self.goal_encoders[module_key(k)], per_view) for k in self.conditioning_keys}
-            if purpose == "infer":
-                stand_ins["wrist"] = inference_copy(self.wrist_encoder, acceleration)
-                stand_ins["transformer"] = (
-                    inference_copy(self.transformer, acceleration) if acceleration == "compile" else self.transformer
-                )
-            self._stand_ins[purpose] = stand_ins
+        if purpose == "infer" and acceleration == "bf16":
+            self._stand_ins[purpose] = self._bf16_stand_ins()
+            return self._stand_ins[purpose]
+        if self.planner is not None:
+            stand_ins = self.planner.stand_in_encoders(acceleration)
+        else:
+            stand_ins = {k: inference_copy(self.goal_encoders[module_key(k)], acceleration) for k in self.conditioning_keys}
+        if purpose == "infer":
+            stand_ins["wrist"] = inference_copy(self.wrist_encoder, acceleration)
+            stand_ins["transformer"] = (
+                inference_copy(self.transformer, acceleration) if acceleration == "compile" else self.transformer
+            )
+        self._stand_ins[purpose] = stand_ins
         return self._stand_ins[purpose]
 
     def _view_encoders(self) -> list[nn.Module]:
