@@ -71,14 +71,16 @@ def main(argv: list[str] | None = None) -> None:
         configs_dir=REPO / "configs" / "policy",
     )
     log_dir = settings.work_dir / "logs"
-    for step in tqdm(study.data_steps(settings, None), desc="datasets", disable=args.dry_run):
+    needed = study.datasets_needed(methods)
+    for step in tqdm(study.data_steps(settings, None, needed), desc="datasets", disable=args.dry_run):
         run(step, log_dir, args.dry_run)
     extra = 0
     if not args.dry_run:
         human_s, _ = study.dataset_seconds(settings.data("human_play"))
         robot_s, robot_episodes = study.dataset_seconds(settings.data("robot_demos"))
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
-    run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run)
+    if "robot_demos_fair" in needed:
+        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run)
 
     results = StudyResults(args.results)
     meta = {

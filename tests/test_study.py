@@ -85,3 +85,13 @@ def test_dry_run_prints_the_commands(tmp_path):
     lines = result.stdout.splitlines()
     assert any("mimicplay-generate robot-demos" in line for line in lines)
     assert any("lerobot-eval" in line for line in lines)
+
+
+def test_only_the_datasets_the_chosen_methods_need_are_generated(tmp_path):
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=Path("configs/policy"))
+    alone = study.datasets_needed(study.parse_methods("mimicplay,mimicplay_human_prompt"))
+    assert alone == {"robot_demos", "human_play", "prompts"}
+    assert [s.marker.parent.name for s in study.data_steps(settings, None, alone)] == ["robot_demos", "human_play", "prompts"]
+    everything = study.datasets_needed(study.parse_methods("all"))
+    assert everything == {"robot_demos", "human_play", "human_play_50", "prompts", "robot_demos_fair"}
+    assert study.datasets_needed(study.parse_methods("act")) >= {"robot_demos_fair"}

@@ -163,8 +163,24 @@ def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]
     return steps
 
 
-def data_steps(settings: StudySettings, extra_demos_per_task: int | None) -> list[Step]:
-    """Shared datasets. The fair robot dataset needs the extra count, known once the others exist."""
+ALWAYS_NEEDED = ("robot_demos", "human_play", "prompts")  # the fair extra count reads the first two
+
+
+def datasets_needed(methods: list[Method]) -> set[str]:
+    """The shared datasets the chosen methods train on, so a first run of `mimicplay` alone does
+    not wait for the fair-extra and 50% sets first (they are generated when a method needs them)."""
+    needed = set(ALWAYS_NEEDED)
+    for method in methods:
+        source = METHODS[method.evaluates] if method.evaluates else method
+        if source.planner_config is not None:
+            needed.add(source.planner_data)
+        needed.add(source.robot_data)
+    return needed
+
+
+def data_steps(settings: StudySettings, extra_demos_per_task: int | None, needed: set[str] | None = None) -> list[Step]:
+    """Shared datasets (those in `needed`, default all). The fair robot dataset needs the extra
+    count, known once the others exist."""
     generate = script("mimicplay-generate")
     tasks = ",".join(TRAINED_TASKS)
     size = ["--image-size", str(settings.image_size)]
@@ -192,6 +208,8 @@ def data_steps(settings: StudySettings, extra_demos_per_task: int | None) -> lis
                                               *size_and_cache],
                  settings.data("robot_demos_fair") / "STUDY_DONE")
         )
+    if needed is not None:
+        steps = [step for step in steps if step.marker.parent.name in needed]
     return steps
 
 
