@@ -19,7 +19,7 @@ from policy_data import (  # noqa: F401  (fixtures)
 from torch import distributions as D
 
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
-from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices
+from lerobot_mimicplay.policies.common.frames import DatasetFrames, future_indices, sample_goal_indices, video_timestamps
 from lerobot_mimicplay.policies.common.kl import VARIANCE_EPS, domain_feature_kl, feature_statistics, gaussian_kl
 from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import MimicPlayPlannerPolicy
@@ -257,3 +257,13 @@ def test_feature_statistics_are_float32_for_bf16_features():
     assert mean.dtype == var.dtype == torch.float32
     reference = features.to(torch.bfloat16).float().var(dim=0, unbiased=False)
     torch.testing.assert_close(var, reference + VARIANCE_EPS, rtol=1e-3, atol=1e-7)
+
+
+def test_video_timestamps_stay_exact_deep_into_a_concatenated_file():
+    """Found by the first study run: episode 40 of an aggregated 60-demo dataset starts 1160 s into
+    its video file; float32 arithmetic put the query 7e-5 s off, and the decoder refused it."""
+    stored = np.array([41.95, 0.05], dtype=np.float32)  # timestamps as the dataset stores them
+    stamps = video_timestamps(1160.0, stored)
+    assert all(isinstance(s, float) for s in stamps)
+    np.testing.assert_allclose(stamps, [1201.95, 1160.05], rtol=0, atol=1e-6)
+    assert abs(float(np.float32(1160.0) + stored[0]) - 1201.95) > 1e-5  # what float32 gave

@@ -147,7 +147,7 @@ class DatasetFrames:
             unique_rows = sorted({int(rows[p]) for p in positions}, key=lambda r: self._timestamps[r])
             frame_of_row: dict[int, Tensor] = {}
             for run in _runs(unique_rows, lambda r: float(self._timestamps[r]), VIDEO_RUN_GAP_S):
-                stamps = [float(offset + self._timestamps[r]) for r in run]
+                stamps = video_timestamps(offset, self._timestamps[run])
                 decoded = decode_video_frames(path, stamps, self._tolerance_s, self._video_backend, return_uint8=True)
                 frame_of_row.update({row: decoded[i] for i, row in enumerate(run)})
             for p in positions:
@@ -156,6 +156,16 @@ class DatasetFrames:
 
 
 VIDEO_RUN_GAP_S = 0.25  # frames closer than this are decoded in one call (cheaper than two seeks)
+
+
+def video_timestamps(offset: float, timestamps: np.ndarray) -> list[float]:
+    """Times in a (possibly concatenated) video file of frames at episode `timestamps`, in float64.
+
+    The dataset stores timestamps as float32. Added to a file offset of a few hundred seconds in
+    float32, they land a float32 step (1.2e-4 s past 1024 s) away from the frame, which is more than
+    LeRobot's 1e-4 s decoding tolerance. So both are widened before they are added.
+    """
+    return [float(offset) + float(t) for t in np.asarray(timestamps, dtype=np.float64).reshape(-1)]
 
 
 def _runs(items: list[int], time_of, max_gap: float) -> list[list[int]]:
