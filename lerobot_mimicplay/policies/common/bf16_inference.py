@@ -19,7 +19,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from .vision import ImageEncoder
+from .vision import ImageEncoder, keypoint_expectation
 
 
 def native_bf16_available(device: torch.device | str = "cpu") -> bool:
@@ -131,23 +131,14 @@ class GroupedEncoders(nn.Module):
         for parameter in self.parameters():
             parameter.requires_grad_(False)
 
-    def _spatial_softmax(self, maps: Tensor) -> Tensor:
-        """(B, N*K, h, w) keypoint maps -> (B, N, 2K) expected (x, y), as `SpatialSoftmax` orders them."""
-        b, nk, h, w = maps.shape
-        attention = torch.softmax(maps.float().reshape(b, nk, h * w), dim=-1)
-        ys = torch.linspace(-1.0, 1.0, h, device=maps.device)
-        xs = torch.linspace(-1.0, 1.0, w, device=maps.device)
-        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
-        grid = torch.stack([grid_x.reshape(-1), grid_y.reshape(-1)], dim=-1)  # (h*w, 2)
-        return (attention @ grid).reshape(b, self.views, 2 * self.num_keypoints)
-
     def forward(self, images: Sequence[Tensor]) -> list[Tensor]:
         if len(images) != self.views:
             raise ValueError(f"GroupedEncoders was built for {self.views} views, got {len(images)} images.")
         x = (torch.cat(list(images), dim=1) - self.pixel_mean) / self.pixel_std
         x = x.to(self.dtype).contiguous(memory_format=torch.channels_last)
         maps = self.keypoints(self.blocks(self.stem_pool(torch.relu(self.stem(x)))))
-        keypoints = self._spatial_softmax(maps)  # (B, N, 2K) float32
+        # Spatial softmax in float32, per view: (B, N*K, h, w) -> (B, N, 2K), SpatialSoftmax's order.
+        keypoints = keypoint_expectation(maps.float()).reshape(maps.shape[0], self.views, 2 * self.num_keypoints)
         return [project(keypoints[:, i]) for i, project in enumerate(self.projections)]
 
 

@@ -29,15 +29,20 @@ class SpatialSoftmax(nn.Module):
         self.num_keypoints = num_keypoints
 
     def forward(self, feature_map: Tensor) -> Tensor:
-        maps = self.keypoints(feature_map)
-        b, k, h, w = maps.shape
-        attention = F.softmax(maps.reshape(b, k, h * w), dim=-1)
-        ys = torch.linspace(-1.0, 1.0, h, device=maps.device, dtype=maps.dtype)
-        xs = torch.linspace(-1.0, 1.0, w, device=maps.device, dtype=maps.dtype)
-        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
-        expected_x = attention @ grid_x.reshape(h * w, 1)
-        expected_y = attention @ grid_y.reshape(h * w, 1)
-        return torch.cat([expected_x, expected_y], dim=-1).reshape(b, 2 * k)
+        return keypoint_expectation(self.keypoints(feature_map))
+
+
+def keypoint_expectation(maps: Tensor) -> Tensor:
+    """(B, K, h, w) keypoint logits -> (B, 2K): per keypoint the expected (x, y) in [-1, 1] under
+    its spatial softmax, interleaved x0, y0, x1, y1, ..."""
+    b, k, h, w = maps.shape
+    attention = F.softmax(maps.reshape(b, k, h * w), dim=-1)
+    ys = torch.linspace(-1.0, 1.0, h, device=maps.device, dtype=maps.dtype)
+    xs = torch.linspace(-1.0, 1.0, w, device=maps.device, dtype=maps.dtype)
+    grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+    expected_x = attention @ grid_x.reshape(h * w, 1)
+    expected_y = attention @ grid_y.reshape(h * w, 1)
+    return torch.cat([expected_x, expected_y], dim=-1).reshape(b, 2 * k)
 
 
 def resnet_trunk(backbone: str, pretrained_weights: str | None, stages: int = 4) -> tuple[nn.Sequential, int]:
