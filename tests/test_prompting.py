@@ -4,6 +4,7 @@ using the right prompt frame per env and step."""
 from __future__ import annotations
 
 import importlib.util
+import json
 
 import pytest
 import torch
@@ -20,7 +21,12 @@ from policy_data import (  # noqa: F401  (fixtures)
 )
 
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
-from lerobot_mimicplay.policies.mimicplay.prompting import PromptLibrary, PromptProgress, UnknownTaskError
+from lerobot_mimicplay.policies.mimicplay.prompting import (
+    PromptLibrary,
+    PromptProgress,
+    UnknownTaskError,
+    prompt_time_scale,
+)
 
 
 def _line(frames: int = 50) -> torch.Tensor:
@@ -116,6 +122,45 @@ def test_each_env_follows_the_prompt_of_its_task_and_replans_every_step(policy, 
         with torch.no_grad():
             expected = policy.planner.encode(images)[0]
         torch.testing.assert_close(calls[-1][env], expected, rtol=1e-4, atol=1e-4)
+
+
+def test_prompt_time_scale_matches_tasks_like_the_library():
+    lengths = {"Open the Microwave": 300.0, "task_2": 600.0}
+    assert prompt_time_scale(["open the  microwave"], 100, lengths) == pytest.approx(1 / 3)
+    assert prompt_time_scale(["something else", "task_2"], 200, lengths) == pytest.approx(1 / 3)
+    assert prompt_time_scale(["unknown"], 100, lengths) is None
+
+
+def test_a_faster_prompt_gets_a_proportionally_shorter_gap(robot_demos_root, planner_checkpoint, prompts_root, tmp_path):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root)
+    ).eval()
+    # Recorded from the training dataset when the policy is built (40-frame synthetic demos).
+    assert policy.config.demo_lengths == {"task_1": 40.0, "task_2": 40.0, "task_3": 40.0}
+    obs = observation_from_window(training_batch(policy, robot_demos_root, batch_size=1, seed=0))
+    obs["task"] = ["task_1"]
+    policy.select_action(obs)
+    same_pace = policy.prompt_progress(0)
+    assert same_pace.time_scale == 1.0 and same_pace.goal_gap == policy.config.prompt_goal_gap
+
+    policy.config.demo_lengths = {"task_1": 80.0}  # demos twice as long as the 40-frame prompt
+    policy.reset()
+    policy.select_action(obs)
+    faster = policy.prompt_progress(0)
+    assert faster.time_scale == 0.5
+    assert faster.goal_gap == round(policy.config.prompt_goal_gap * 0.5)
+    assert faster.search_window == max(1, round(policy.config.prompt_search_window * 0.5))
+
+    policy.config.prompt_time_scaling = False
+    policy.reset()
+    policy.select_action(obs)
+    assert policy.prompt_progress(0).goal_gap == policy.config.prompt_goal_gap
+
+    policy.config.prompt_time_scaling = True
+    policy.save_pretrained(tmp_path / "saved")
+    saved = json.loads((tmp_path / "saved" / "config.json").read_text())
+    assert saved["demo_lengths"] == {"task_1": 80.0} and saved["prompt_time_scaling"] is True
 
 
 def test_prompts_can_be_encoded_before_the_episode(policy, robot_demos_root):

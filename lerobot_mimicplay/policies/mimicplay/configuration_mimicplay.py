@@ -133,14 +133,19 @@ class MimicPlayConfig(PreTrainedConfig):
     # position is nearest to the robot's, searched `prompt_search_window` frames ahead of the current
     # one; after more than `prompt_max_wait` steps without progress it advances by one anyway; the
     # goal is `prompt_goal_gap` frames ahead of it. "fixed_rate": goal = gap + step (the paper text).
-    # The gap counts prompt frames: 200 (the paper's) suits robot prompts at 20 Hz; for a human
-    # prompt divide by how much faster the human moved (the sim hand: 3x -> ~70).
+    # The gap and the window count frames of a robot demo's pace. With `prompt_time_scaling`, a
+    # prompt recorded at another pace (a human hand moves ~3x faster than the scripted arm) has both
+    # scaled by (its length / the mean length of the training demos of its task) in "progress" mode;
+    # `demo_lengths` ({task string: mean frames}) is read from the training dataset when the policy is
+    # built for training and saved with it. Tasks missing there are not scaled (a warning says so).
     prompt_dataset_repo_id: str | None = None
     prompt_dataset_root: str | None = None
     prompt_mode: str = "progress"
     prompt_goal_gap: int = 200
     prompt_search_window: int = 30
     prompt_max_wait: int = 5
+    prompt_time_scaling: bool = True
+    demo_lengths: dict[str, float] = field(default_factory=dict)
     # Gradient-free modules in select_action (docs/policies.md, "Speed"): "fused" folds BatchNorm
     # into the convolutions (float32; also what the frozen planner uses in training), "bf16" runs
     # the three encoders as one grouped bfloat16 network and the transformer in bfloat16 (fastest

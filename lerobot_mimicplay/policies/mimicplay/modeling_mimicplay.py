@@ -43,7 +43,7 @@ from .feature_cache import FrameFeatureCache
 from .gpt import CausalTransformer
 from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
 from .processor_mimicplay import PACKED_LAYOUT_KEY, SPLIT_PACKED_STATE_STEP, packed_layout
-from .prompting import PromptLibrary, PromptProgress
+from .prompting import PromptLibrary, PromptProgress, prompt_time_scale
 
 logger = logging.getLogger(__name__)
 
@@ -104,12 +104,15 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self._caches: dict[str, FrameFeatureCache] = {}
         self._prompts: PromptLibrary | None = None
         self._prompt_banks: dict[int, Tensor] = {}
+        self._unscaled_prompts_warned: set[int] = set()
         # Gradient-free stand-ins of the encoders (and transformer), per purpose: "train" (the frozen
         # planner's encoders during stage-2 training) and "infer" (select_action).
         self._stand_ins: dict[str, dict[str, nn.Module]] = {}
         self.reset()
         if dataset_meta is not None:
             self.attach_dataset(dataset_meta.root, dataset_meta.repo_id)
+            if not config.demo_lengths:  # a fresh training run: record the demos' pace per task
+                config.demo_lengths = mean_episode_lengths(dataset_meta)
 
     # ------------------------------------------------------------------------------ construction
     def _image_encoder(self) -> ImageEncoder:
@@ -436,11 +439,37 @@ class MimicPlayPolicy(PreTrainedPolicy):
             library = self._prompt_library()
             episode = library.episode_for(task)
             path, valid = library.effector_path(episode)
+            scale = self._prompt_time_scale(library, episode, len(path))
             progress = PromptProgress(
-                path, valid, cfg.prompt_mode, cfg.prompt_goal_gap, cfg.prompt_search_window, cfg.prompt_max_wait, episode
+                path,
+                valid,
+                cfg.prompt_mode,
+                round(cfg.prompt_goal_gap * scale),
+                max(1, round(cfg.prompt_search_window * scale)),
+                cfg.prompt_max_wait,
+                episode,
+                time_scale=scale,
             )
             self._progress[env] = (task, progress)
         return self._progress[env][1]
+
+    def _prompt_time_scale(self, library: PromptLibrary, episode: int, length: int) -> float:
+        """How much slower (>1) or faster (<1) the prompt episode is than the training demos."""
+        cfg = self.config
+        if not cfg.prompt_time_scaling or cfg.prompt_mode != "progress" or not cfg.demo_lengths:
+            return 1.0
+        tasks = library.task_strings(episode)
+        scale = prompt_time_scale(tasks, length, cfg.demo_lengths)
+        if scale is None:
+            if episode not in self._unscaled_prompts_warned:
+                self._unscaled_prompts_warned.add(episode)
+                logger.warning(
+                    "Prompt episode %d (tasks %s) matches no training task %s: its goal gap is not scaled to "
+                    "the demos' pace. Set --policy.prompt_time_scaling=false to silence this.",
+                    episode, tasks, sorted(cfg.demo_lengths),
+                )
+            return 1.0
+        return scale
 
     def prompt_progress(self, env: int = 0) -> PromptProgress | None:
         """The prompt state of env `env` in the current episode (None before its first step)."""
@@ -503,3 +532,14 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """A chunk of one action (B, 1, action_dim); advances the episode state like select_action."""
         return self.select_action(batch)[:, None]
+
+
+def mean_episode_lengths(dataset_meta: Any) -> dict[str, float]:
+    """{task string: mean episode length in frames} of a LeRobot dataset's episodes."""
+    lengths: dict[str, list[int]] = {}
+    episodes = dataset_meta.episodes
+    for tasks, length in zip(episodes["tasks"], episodes["length"]):
+        for task in tasks:
+            lengths.setdefault(str(task), []).append(int(length))
+    return {task: sum(values) / len(values) for task, values in lengths.items()}
+

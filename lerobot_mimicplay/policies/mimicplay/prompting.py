@@ -94,6 +94,12 @@ class PromptLibrary:
             "a prompt dataset that has one."
         )
 
+    def task_strings(self, episode: int) -> list[str]:
+        """The task strings of a prompt episode, and its task name where the dataset records one."""
+        tasks = next((list(t) for e, t in self._episode_tasks if e == episode), [])
+        name = self._episode_names.get(episode)
+        return tasks + ([name] if name is not None else [])
+
     def frame_indices(self, episode: int) -> Tensor:
         start, end = self.frames.episode_bounds(torch.tensor([episode]))
         return torch.arange(int(start[0]), int(end[0]))
@@ -121,6 +127,7 @@ class PromptProgress:
     search_window: int = 30
     max_wait: int = 5
     episode: int = -1  # the prompt dataset's episode this progress is in
+    time_scale: float = 1.0  # prompt pace / demo pace the gap and the window were scaled by
     progress: int = 0
     waited: int = 0
     steps: int = 0
@@ -168,3 +175,14 @@ def _dataset_features(root: Path) -> dict:
 
     info = root / "meta" / "info.json"
     return json.loads(info.read_text()).get("features", {}) if info.is_file() else {}
+
+
+def prompt_time_scale(prompt_tasks: list[str], prompt_length: int, demo_lengths: dict[str, float]) -> float | None:
+    """prompt length / mean training-demo length of the same task (matched like `episode_for`), or
+    None when no training task matches."""
+    wanted = {normalise_task(t) for t in prompt_tasks}
+    for task, length in demo_lengths.items():
+        if normalise_task(task) in wanted and length > 0:
+            return prompt_length / length
+    return None
+
