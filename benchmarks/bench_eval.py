@@ -7,8 +7,8 @@ real `lerobot-eval` CLI with several `--eval.batch_size` / `--eval.use_async_env
 same episodes and prints env-steps per second of wall time, start-up excluded (a short run with the
 same setting measures the start-up).
 
-    python benchmarks/bench_eval.py --prompts /work/study/data/prompts/robot
-    python benchmarks/bench_eval.py --prompts DIR --settings 1:sync 2:async --episode-length 200
+    python benchmarks/bench_eval.py                       # makes a robot prompt for the task first (~1 min)
+    python benchmarks/bench_eval.py --prompts PROMPTS/robot --settings 1:sync 2:async --episode-length 200
 
 `--prompts` is a prompt dataset made by `mimicplay-generate prompts` (its `robot/` or `human/` folder).
 """
@@ -73,7 +73,7 @@ def _eval(checkpoint: Path, work: Path, task: str, episodes: int, length: int, b
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--prompts", type=Path, required=True, help="prompt dataset (PROMPTS/robot)")
+    parser.add_argument("--prompts", type=Path, help="prompt dataset (PROMPTS/robot); default: one made for --task")
     parser.add_argument("--task", default="task_1")
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--episode-length", type=int, default=200)
@@ -81,11 +81,16 @@ def main() -> None:
                         help="BATCH:sync|async pairs to compare")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    if not (args.prompts / "meta" / "info.json").is_file():
+    if args.prompts is not None and not (args.prompts / "meta" / "info.json").is_file():
         raise SystemExit(f"--prompts {args.prompts} is not a LeRobotDataset: make one with `mimicplay-generate prompts`.")
     work = Path(tempfile.mkdtemp(prefix="bench_eval_"))
     try:
-        checkpoint = _checkpoints(work, args.prompts.resolve())
+        prompts = args.prompts
+        if prompts is None:
+            _run([_script("mimicplay-generate"), "prompts", "--root", str(work / "prompts"), "--tasks", args.task,
+                  "--sources", "robot", "--image-size", "84"], work)
+            prompts = work / "prompts" / "robot"
+        checkpoint = _checkpoints(work, prompts.resolve())
         results = {"load_average_at_start": list(os.getloadavg()), "episodes": args.episodes,
                    "episode_length": args.episode_length, "task": args.task, "settings": {}}
         for setting in args.settings:
