@@ -243,3 +243,16 @@ def test_command_draws_the_bar_chart_beside_the_results(tmp_path):
     (tmp_path / "kitchen.png").unlink()
     assert _figures_command().main(["--bars", "--results", str(tmp_path / "kitchen.json")]) == 0
     _is_png(tmp_path / "kitchen.png")
+
+
+def test_figure_frames_spread_over_episodes_and_task_phases(robot_demos_root):
+    source = FrameSource.open(robot_demos_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    ranges = source.episode_ranges()
+    episode_of = {i: e for e, (start, end) in enumerate(ranges) for i in range(start, end)}
+    few = evenly_spaced_frames(source, 3, horizon=4, min_future=4)
+    assert sorted(episode_of[i] for i, _ in few) == [0, 1, 2]  # one row per episode (one per task here)
+    assert all(i > ranges[episode_of[i]][0] for i, _ in few)  # never an episode's idle first frame
+    phases = [(i - ranges[episode_of[i]][0]) / (ranges[episode_of[i]][1] - ranges[episode_of[i]][0]) for i, _ in few]
+    assert phases == sorted(phases) and phases[-1] - phases[0] > 0.3  # rows show different phases
+    many = evenly_spaced_frames(source, 7, horizon=4, min_future=4)
+    assert len(many) == len(set(many)) == 7 and {episode_of[i] for i, _ in many} == {0, 1, 2}

@@ -184,21 +184,35 @@ def goal_index(index: np.ndarray, episode_end: np.ndarray, horizon: int) -> np.n
 
 def evenly_spaced_frames(source: FrameSource, count: int, horizon: int, min_future: int) -> list[tuple[int, int]]:
     """`count` (frame index, episode end) pairs spread over the dataset, from frames whose effector is
-    known and whose goal `horizon` ahead and `min_future` future points lie inside the episode;
-    episodes are taken in turn, so consecutive rows come from different episodes."""
-    spread: list[list[tuple[int, int]]] = []
+    known and whose goal `horizon` ahead and `min_future` future points lie inside the episode.
+
+    Fewer rows than episodes: episodes spread evenly over the dataset (so over its tasks, which
+    generated datasets store in blocks), row r at (r + 0.5) / count of its episode's usable frames
+    (different phases of the task, never the idle first frame). More: every episode gives frames
+    evenly spread over its usable range, episodes taken in turn."""
+    usable: list[tuple[int, np.ndarray]] = []
     for start, end in source.episode_ranges():
         candidates = np.arange(start, max(start, end - max(horizon, min_future)))
         candidates = candidates[source.valid(candidates)] if len(candidates) else candidates
         if len(candidates):
-            positions = np.unique(np.linspace(0, len(candidates) - 1, min(count, len(candidates))).round().astype(int))
-            spread.append([(int(candidates[p]), end) for p in positions])
-    if not spread:
+            usable.append((end, candidates))
+    if not usable:
         raise ValueError(
             f"No frame of '{source.root}' has {max(horizon, min_future)} frames left in its episode: its episodes are "
             "shorter than the goal horizon. Pass a smaller goal horizon or a dataset with longer episodes."
         )
-    interleaved = [episode[j] for j in range(count) for episode in spread if j < len(episode)]
+
+    def at(candidates: np.ndarray, fraction: float) -> int:
+        return int(candidates[int(round(fraction * (len(candidates) - 1)))])
+
+    if count <= len(usable):
+        chosen = np.unique(np.linspace(0, len(usable) - 1, count).round().astype(int))
+        return [(at(usable[i][1], (r + 0.5) / len(chosen)), usable[i][0]) for r, i in enumerate(chosen)]
+    per_episode = -(-count // len(usable))
+    spread = [
+        sorted({(at(candidates, (j + 0.5) / per_episode), end) for j in range(per_episode)}) for end, candidates in usable
+    ]
+    interleaved = [episode[j] for j in range(per_episode) for episode in spread if j < len(episode)]
     return interleaved[:count]
 
 

@@ -185,9 +185,9 @@ def decoded_plans_figure(
         axes[row, 0].set_ylabel(f"frame {frame_index}\n{tasks[row]}", fontsize=7)
     fixed = f"H = {horizon} frames" if horizon is not None else "H = middle of each planner's training range"
     figure.suptitle(
-        f"Decoded latent plans on {Path(dataset_root).name}: goal = frame t+H of the same episode ({fixed})\n"
-        f"white: true future · blue->green: most likely GMM mean (MSE head: prediction) · orange: {n_samples} "
+        f"Decoded latent plans on {Path(dataset_root).name}\ngoal = frame t+H of the same episode ({fixed})\n"
+        f"white: true future · blue->green: most likely GMM mean\n(MSE head: prediction) · orange: {n_samples} "
         "GMM samples · red x: effector now",
-        fontsize=8,
+        fontsize=7,
     )
     return save_figure(figure, out_png)
