@@ -256,3 +256,24 @@ def test_figure_frames_spread_over_episodes_and_task_phases(robot_demos_root):
     assert phases == sorted(phases) and phases[-1] - phases[0] > 0.3  # rows show different phases
     many = evenly_spaced_frames(source, 7, horizon=4, min_future=4)
     assert len(many) == len(set(many)) == 7 and {episode_of[i] for i, _ in many} == {0, 1, 2}
+
+
+def _benchmark(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_planner_checkpoint, robot_demos_root):
+    accuracy = _benchmark("planner_accuracy")
+    gmm = accuracy.planner_accuracy(planner_checkpoint, robot_demos_root, frames=6, horizon=4)
+    assert gmm["frames"] == 6 and gmm["goal_horizon"] == 4
+    assert 0 <= gmm["nearest_mode_error_m"] <= gmm["heaviest_mode_error_m"]
+    assert abs(sum(gmm["mode_weights"]) - 1) < 1e-5
+    # The synthetic paths are smooth: staying put beats the centroid, as on real data.
+    assert gmm["stay_error_m"] < gmm["centroid_error_m"]
+    mse = accuracy.planner_accuracy(mse_planner_checkpoint, robot_demos_root, frames=6, horizon=4)
+    assert mse["prediction_error_m"] > 0 and "heaviest_mode_error_m" not in mse

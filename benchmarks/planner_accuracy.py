@@ -1,0 +1,97 @@
+"""How well a stage-1 checkpoint predicts the next effector positions, against two baselines.
+
+A falling training NLL does not say whether the planner's point prediction is any good: a broad
+mixture can score well with a mode near the truth while its heaviest mode is elsewhere. This
+prints, over frames spread across a dataset (robot demos or human play), the mean distance between
+the true next `trajectory_points` effector positions and:
+
+- the heaviest mode's mean (what `predict_trajectory` and the decoded-plans figure show),
+- the nearest mode's mean (the best the mixture offers), with that mode's mean weight,
+- "stay": the current effector position repeated (a planner must beat this to be useful),
+- the dataset's centroid (what a planner ignoring its inputs would learn).
+
+    python benchmarks/planner_accuracy.py --planner RUN/planner/checkpoints/last/pretrained_model \
+        --dataset DATA/human_play --dataset DATA/robot_demos
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, horizon: int | None) -> dict:
+    from lerobot_mimicplay.evaluation.figures import FrameSource, default_horizon, evenly_spaced_frames, latent_plans, load_planner
+    from lerobot_mimicplay.evaluation.plans import goal_index
+    from lerobot_mimicplay.policies.common.frames import future_indices
+    from lerobot_mimicplay.policies.common.gmm import MixtureParams
+
+    policy = load_planner(planner_folder)
+    cfg = policy.config
+    source = FrameSource.open(dataset_root, cfg.effector_key, cfg.effector_valid_key)
+    horizon = horizon if horizon is not None else default_horizon(policy)
+    points = cfg.trajectory_points
+    chosen = evenly_spaced_frames(source, frames, horizon, points * cfg.trajectory_stride)
+    index = np.asarray([i for i, _ in chosen], dtype=np.int64)
+    end = np.asarray([e for _, e in chosen], dtype=np.int64)
+    future, inside = future_indices(torch.from_numpy(index), torch.from_numpy(end), points, cfg.trajectory_stride)
+    truth = torch.from_numpy(source.effector(future.numpy())).float()  # (N, P, 3)
+    valid = torch.from_numpy(inside.numpy() & source.valid(future.numpy()))  # (N, P)
+    with torch.no_grad():
+        out = policy.planner.trajectory_distribution(latent_plans(policy, source, index, goal_index(index, end, horizon)))
+
+    def error(prediction: torch.Tensor) -> float:  # (N, P, 3) -> mean over valid points, metres
+        distance = (prediction - truth).norm(dim=-1)
+        return float(distance[valid].mean())
+
+    now = torch.from_numpy(source.effector(index)).float()[:, None].expand_as(truth)
+    centroid = truth[valid].mean(0).expand_as(truth)
+    result = {"dataset": str(dataset_root), "frames": len(index), "goal_horizon": horizon,
+              "stay_error_m": error(now), "centroid_error_m": error(centroid)}
+    if isinstance(out, MixtureParams):
+        means = out.means.unflatten(-1, (points, 3))  # (N, K, P, 3)
+        weights = out.logits.softmax(-1)  # (N, K)
+        per_mode = ((means - truth[:, None]).norm(dim=-1) * valid[:, None]).sum(-1) / valid.sum(-1, keepdim=True).clamp(min=1)
+        heaviest = weights.argmax(-1)
+        nearest = per_mode.argmin(-1)
+        rows = torch.arange(len(index))
+        result.update({
+            "heaviest_mode_error_m": error(means[rows, heaviest]),
+            "nearest_mode_error_m": error(means[rows, nearest]),
+            "nearest_mode_weight": float(weights[rows, nearest].mean()),
+            "mode_weights": weights.mean(0).tolist(),
+            "mean_std_m": float(out.stds.mean()),
+        })
+    else:
+        result["prediction_error_m"] = error(out.unflatten(-1, (points, 3)))
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--planner", type=Path, required=True, help="a mimicplay_planner pretrained_model folder")
+    parser.add_argument("--dataset", type=Path, action="append", required=True, help="dataset folder (repeatable)")
+    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--goal-horizon", type=int, default=None, help="default: middle of the training range")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    results = [planner_accuracy(args.planner, root, args.frames, args.goal_horizon) for root in args.dataset]
+    for r in results:
+        line = f"{Path(r['dataset']).name}: {r['frames']} frames, H={r['goal_horizon']}: "
+        if "heaviest_mode_error_m" in r:
+            line += (f"heaviest mode {r['heaviest_mode_error_m'] * 100:.1f} cm, nearest mode "
+                     f"{r['nearest_mode_error_m'] * 100:.1f} cm (weight {r['nearest_mode_weight']:.2f}), ")
+        else:
+            line += f"prediction {r['prediction_error_m'] * 100:.1f} cm, "
+        line += f"stay {r['stay_error_m'] * 100:.1f} cm, centroid {r['centroid_error_m'] * 100:.1f} cm"
+        print(line)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
