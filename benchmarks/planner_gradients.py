@@ -1,9 +1,10 @@
 """Gradient norms of a stage-1 checkpoint's two loss terms, against the clip LeRobot applies.
 
 The planner's loss is trajectory NLL + kl_weight * KL. LeRobot clips the *total* gradient norm
-to `optimizer_grad_clip_norm` (10), so when the KL term's gradient is large every parameter's step,
-the trajectory head's included, shrinks by the same factor. This prints, per batch, the norm of
-the trajectory term's gradient, of the KL term's, of the total, and that factor.
+to `optimizer_grad_clip_norm` (10). This prints, per batch, the norm of the trajectory term's
+gradient, of the KL term's, of the total, and the clip's scale factor. It shows how the two terms
+compare. Note that AdamW's per-parameter normalisation cancels a scale common to all gradients, so
+a small clip factor alone does not slow learning (docs/benchmark.md, "Status").
 
     python benchmarks/planner_gradients.py --planner RUN/planner/checkpoints/002000/pretrained_model \
         --dataset DATA/human_play --kl-dataset DATA/robot_demos
