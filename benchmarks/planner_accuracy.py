@@ -41,17 +41,18 @@ def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, hori
     future, inside = future_indices(torch.from_numpy(index), torch.from_numpy(end), points, cfg.trajectory_stride)
     truth = torch.from_numpy(source.effector(future.numpy())).float()  # (N, P, 3)
     valid = torch.from_numpy(inside.numpy() & source.valid(future.numpy()))  # (N, P)
+    now = torch.from_numpy(source.effector(index)).float()  # (N, 3)
     with torch.no_grad():
-        out = policy.planner.trajectory_distribution(latent_plans(policy, source, index, goal_index(index, end, horizon)))
+        plans = latent_plans(policy, source, index, goal_index(index, end, horizon))
+        out = policy.planner.trajectory_distribution(plans, now)
 
     def error(prediction: torch.Tensor) -> float:  # (N, P, 3) -> mean over valid points, metres
         distance = (prediction - truth).norm(dim=-1)
         return float(distance[valid].mean())
 
-    now = torch.from_numpy(source.effector(index)).float()[:, None].expand_as(truth)
     centroid = truth[valid].mean(0).expand_as(truth)
     result = {"dataset": str(dataset_root), "frames": len(index), "goal_horizon": horizon,
-              "stay_error_m": error(now), "centroid_error_m": error(centroid)}
+              "stay_error_m": error(now[:, None].expand_as(truth)), "centroid_error_m": error(centroid)}
     if isinstance(out, MixtureParams):
         means = out.means.unflatten(-1, (points, 3))  # (N, K, P, 3)
         weights = out.logits.softmax(-1)  # (N, K)

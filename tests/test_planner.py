@@ -88,9 +88,9 @@ def test_forward_reads_the_right_trajectory_target(human_play_root, monkeypatch)
     captured = {}
     original = policy.planner.trajectory_distribution
 
-    def spy(plan):
+    def spy(plan, effector):
         captured["plan"] = plan
-        return original(plan)
+        return original(plan, effector)
 
     monkeypatch.setattr(policy.planner, "trajectory_distribution", spy)
     loss, info = policy(batch)
@@ -220,10 +220,10 @@ def test_paper_size_planner_shapes():
     with torch.no_grad():
         feats = policy.planner.encode(images)
         plan = policy.planner.plan(feats, feats, torch.zeros(2, 3))
-        params = policy.planner.trajectory_distribution(plan)
+        params = policy.planner.trajectory_distribution(plan, torch.zeros(2, 3))
     assert feats.shape == (2, 2, 64) and plan.shape == (2, 400)
     assert params.means.shape == (2, 5, 30) and params.logits.shape == (2, 5)
-    assert torch.all(params.stds >= 1e-4)
+    assert torch.all(params.stds >= config.gmm_min_std / config.trajectory_scale)
 
 
 def test_single_sample_batch_skips_the_kl_instead_of_failing(human_play_root, robot_demos_root):
@@ -267,3 +267,38 @@ def test_video_timestamps_stay_exact_deep_into_a_concatenated_file():
     assert all(isinstance(s, float) for s in stamps)
     np.testing.assert_allclose(stamps, [1201.95, 1160.05], rtol=0, atol=1e-6)
     assert abs(float(np.float32(1160.0) + stored[0]) - 1201.95) > 1e-5  # what float32 gave
+
+
+@pytest.mark.parametrize("frame", ["relative", "absolute"])
+def test_trajectory_head_works_in_offsets_and_reports_world_metres(human_play_root, frame):
+    """A head that outputs zeros predicts staying put in the relative frame (the world origin in the
+    absolute one), and the world-metre likelihood is the head-unit one moved by the exact Jacobian."""
+    from lerobot_mimicplay.policies.common.gmm import mixture_log_prob
+
+    torch.manual_seed(0)
+    policy = tiny_planner_policy(human_play_root, trajectory_frame=frame, trajectory_scale=10.0).eval()
+    points = policy.config.trajectory_points
+    plan = torch.randn(4, TINY_PLANNER["mlp_hidden_dims"][-1])
+    effector = torch.tensor([[0.5, -0.1, 1.2], [0.3, 0.2, 1.0], [0.6, 0.0, 1.1], [0.4, 0.1, 0.9]])
+    head = policy.planner.head
+    with torch.no_grad():
+        head.means.weight.zero_()
+        head.means.bias.zero_()
+        predicted = policy.planner.predict_trajectory(plan, effector)
+    expected = effector[:, None].expand(4, points, 3) if frame == "relative" else torch.zeros(4, points, 3)
+    torch.testing.assert_close(predicted, expected)
+
+    target = expected.flatten(1) + 0.03 * torch.randn(4, 3 * points)
+    with torch.no_grad():
+        world = policy.planner.trajectory_distribution(plan, effector)
+        units = head(plan)
+    offset = expected.flatten(1)
+    in_units = mixture_log_prob(units, (target - offset) * 10.0)
+    torch.testing.assert_close(mixture_log_prob(world, target), in_units + 3 * points * math.log(10.0))
+
+
+def test_trajectory_frame_and_scale_are_checked():
+    with pytest.raises(ValueError, match="trajectory_frame"):
+        MimicPlayPlannerConfig(device="cpu", trajectory_frame="camera")
+    with pytest.raises(ValueError, match="trajectory_scale"):
+        MimicPlayPlannerConfig(device="cpu", trajectory_scale=0.0)

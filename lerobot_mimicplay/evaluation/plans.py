@@ -60,15 +60,16 @@ def decode_plans(
     truth = source.effector(future.numpy())
     truth_valid = inside.numpy() & source.valid(future.numpy())
     plan = latent_plans(policy, source, index, goal)
+    effector = source.effector(index)
+    at = torch.from_numpy(effector).float()
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        mean = policy.planner.predict_trajectory(plan).numpy()
-        out = policy.planner.trajectory_distribution(plan)
+        mean = policy.planner.predict_trajectory(plan, at).numpy()
+        out = policy.planner.trajectory_distribution(plan, at)
         samples = None
         if isinstance(out, MixtureParams) and n_samples > 0:
             drawn = torch.stack([mixture_sample(out, generator) for _ in range(n_samples)], dim=1)
             samples = drawn.unflatten(-1, (cfg.trajectory_points, 3)).numpy()
-    effector = source.effector(index)
     return [
         DecodedPlan(int(index[n]), int(goal[n]), effector[n], truth[n], truth_valid[n], mean[n],
                     None if samples is None else samples[n])

@@ -22,6 +22,8 @@ from lerobot.optim import AdamWConfig
 
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
 
+TRAJECTORY_FRAMES = ("relative", "absolute")
+
 
 @PreTrainedConfig.register_subclass("mimicplay_planner")
 @dataclass
@@ -37,9 +39,15 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
     goal_horizon_max: int = 200
 
     # Target: the future effector trajectory, `trajectory_points` points `trajectory_stride` frames
-    # apart, in world-frame metres (absolute positions, not normalised: see docs/policies.md).
+    # apart, in world-frame metres. The head models it as offsets from the current effector position
+    # (`trajectory_frame="relative"`, so that staying put is its zero output; "absolute" models the
+    # positions themselves) in units of 1/`trajectory_scale` metres (10: decimetres, where the motion
+    # within the horizon and the head's initial std are of the same size). Outputs are mapped back to
+    # world metres (docs/policies.md, "Trajectory target").
     trajectory_points: int = 10
     trajectory_stride: int = 1
+    trajectory_frame: str = "relative"
+    trajectory_scale: float = 10.0
 
     # Network.
     vision_backbone: str = "resnet18"
@@ -87,6 +95,10 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
             )
         if self.trajectory_points < 1 or self.trajectory_stride < 1:
             raise ValueError("trajectory_points and trajectory_stride must be >= 1.")
+        if self.trajectory_frame not in TRAJECTORY_FRAMES:
+            raise ValueError(f"trajectory_frame must be one of {TRAJECTORY_FRAMES}, got '{self.trajectory_frame}'.")
+        if not self.trajectory_scale > 0:
+            raise ValueError(f"trajectory_scale must be > 0 (head units per metre), got {self.trajectory_scale}.")
         if not self.mlp_hidden_dims:
             raise ValueError("mlp_hidden_dims needs at least one layer: its last size is the latent plan size.")
         if self.kl_weight < 0:

@@ -103,13 +103,27 @@ class LatentPlanner(nn.Module):
         inputs = torch.cat([current.flatten(-2), goal.flatten(-2), effector], dim=-1)
         return self.mlp(inputs)
 
-    def trajectory_distribution(self, plan: Tensor) -> MixtureParams | Tensor:
-        """GMM parameters over the flattened trajectory (3 * points), or the MSE head's prediction."""
-        return self.head(plan)
+    def trajectory_distribution(self, plan: Tensor, effector: Tensor) -> MixtureParams | Tensor:
+        """GMM parameters over the flattened future trajectory (3 * points) in world-frame metres,
+        or the MSE head's prediction, for latent plans (..., D) made at effector positions (..., 3).
 
-    def predict_trajectory(self, plan: Tensor) -> Tensor:
-        """A point estimate of the future trajectory, (..., points, 3): the heaviest mode's mean."""
-        out = self.trajectory_distribution(plan)
+        The head itself works in the config's `trajectory_frame` (offsets from `effector` by default)
+        and `trajectory_scale` units; this maps its output back, exactly (an affine map of a diagonal
+        GMM is a diagonal GMM), so the loss, the figures and callers all see world metres."""
+        out = self.head(plan)
+        scale = self.config.trajectory_scale
+        if self.config.trajectory_frame == "relative":
+            offset = effector.float().repeat(*([1] * (effector.dim() - 1)), self.config.trajectory_points)
+        else:
+            offset = torch.zeros(plan.shape[:-1] + (self.config.trajectory_dim,), device=plan.device)
+        if isinstance(out, MixtureParams):
+            return MixtureParams(out.logits, out.means / scale + offset.unsqueeze(-2), out.stds / scale)
+        return out.float() / scale + offset
+
+    def predict_trajectory(self, plan: Tensor, effector: Tensor) -> Tensor:
+        """A point estimate of the future trajectory, (..., points, 3) in world metres: the heaviest
+        mode's mean (the MSE head's output without GMM)."""
+        out = self.trajectory_distribution(plan, effector)
         flat = mixture_most_likely_mean(out) if isinstance(out, MixtureParams) else out
         return flat.unflatten(-1, (self.config.trajectory_points, 3))
 
@@ -242,14 +256,15 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
             goal_feats.append(feats[batch_size : 2 * batch_size])
             robot_feats.append(feats[2 * batch_size :])
 
-        plan = self.planner.plan(torch.stack(current_feats, 1), torch.stack(goal_feats, 1), batch[cfg.effector_key])
-        out = self.planner.trajectory_distribution(plan)
+        effector = batch[cfg.effector_key]
+        plan = self.planner.plan(torch.stack(current_feats, 1), torch.stack(goal_feats, 1), effector)
+        out = self.planner.trajectory_distribution(plan, effector)
         flat_target = target.flatten(1)
         dim_mask = point_valid.to(device).repeat_interleave(3, dim=1).float()
         if isinstance(out, MixtureParams):
             per_sample = -mixture_log_prob(out, flat_target, dim_mask)
         else:
-            per_sample = ((out.float() - flat_target).square() * dim_mask).sum(1) / dim_mask.sum(1).clamp(min=1)
+            per_sample = ((out - flat_target).square() * dim_mask).sum(1) / dim_mask.sum(1).clamp(min=1)
         weight = sample_valid.to(device).float()
         trajectory_loss = (per_sample * weight).sum() / weight.sum().clamp(min=1)
 
@@ -272,8 +287,8 @@ class MimicPlayPlannerPolicy(PreTrainedPolicy):
         """Future effector trajectory (B, points, 3) for current observations and goal images."""
         current = self.planner.encode({k: batch[k] for k in self.config.image_keys})
         goal = self.planner.encode(goal_images)
-        plan = self.planner.plan(current, goal, batch[self.config.effector_key])
-        return self.planner.predict_trajectory(plan)
+        effector = batch[self.config.effector_key]
+        return self.planner.predict_trajectory(self.planner.plan(current, goal, effector), effector)
 
     def predict_action_chunk(self, batch: dict[str, Tensor], **kwargs: Any) -> Tensor:
         raise NotImplementedError(
