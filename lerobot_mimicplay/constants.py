@@ -42,3 +42,8 @@ MIMICPLAY_META_FILE = "meta/mimicplay.json"  # camera calibration, data kind, ge
 DATA_KIND_ROBOT_DEMOS = "robot_demos"
 DATA_KIND_HUMAN_PLAY = "human_play"
 DATA_KIND_PROMPTS = "prompts"
+
+# `inference_acceleration` of stage 2 (docs/policies.md): what users may set, and the per-module
+# stand-ins of common/vision.py that "auto" and "bf16" are resolved into.
+INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")
+STAND_IN_ACCELERATIONS = ("none", "fused", "compile")

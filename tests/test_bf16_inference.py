@@ -118,3 +118,13 @@ def test_bf16_controller_acts_like_the_float32_one(robot_demos_root, planner_che
 def test_unknown_acceleration_is_a_clear_error(robot_demos_root, planner_checkpoint):
     with pytest.raises(ValueError, match="inference_acceleration"):
         tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), inference_acceleration="fp8")
+
+
+@pytest.mark.parametrize("acceleration", ["auto", "bf16", "fp8"])
+def test_per_module_stand_ins_refuse_policy_level_modes(acceleration):
+    """'auto' and 'bf16' are resolved for the whole policy; a per-module copy must not silently
+    return the float32 module for them."""
+    from lerobot_mimicplay.policies.common.vision import inference_copy
+
+    with pytest.raises(ValueError, match="inference_copy builds one of"):
+        inference_copy(nn.Linear(2, 2), acceleration)

@@ -16,6 +16,8 @@ import torch.nn.functional as F
 import torchvision
 from torch import Tensor, nn
 
+from lerobot_mimicplay.constants import STAND_IN_ACCELERATIONS
+
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -94,7 +96,6 @@ class ImageEncoder(nn.Module):
         return self.project(self.pool(self.trunk(x)))
 
 
-INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")
 
 
 class _ChannelsLast(nn.Module):
@@ -136,8 +137,11 @@ def compiled_inference_copy(module: nn.Module) -> nn.Module:
 
 def inference_copy(module: nn.Module, acceleration: str) -> nn.Module:
     """The gradient-free stand-in for `module` under `acceleration` (none | fused | compile)."""
-    if acceleration not in INFERENCE_ACCELERATIONS:
-        raise ValueError(f"inference_acceleration must be one of {INFERENCE_ACCELERATIONS}, got '{acceleration}'.")
+    if acceleration not in STAND_IN_ACCELERATIONS:
+        raise ValueError(
+            f"inference_copy builds one of {STAND_IN_ACCELERATIONS}, got '{acceleration}': resolve 'auto' first "
+            "(bf16_inference.resolve_acceleration); 'bf16' is built for the whole policy, not per module."
+        )
     if acceleration == "compile":
         return compiled_inference_copy(module)
     if acceleration == "fused" and isinstance(module, ImageEncoder):

@@ -25,6 +25,7 @@ from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
 from lerobot_mimicplay.constants import (
+    INFERENCE_ACCELERATIONS,
     OBS_EFFECTOR_POSITION,
     OBS_IMAGE_LEFT,
     OBS_IMAGE_RIGHT,
@@ -35,7 +36,6 @@ from lerobot_mimicplay.constants import (
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
 ACTION_SELECTION = ("mode", "sample")
-INFERENCE_ACCELERATIONS = ("auto", "none", "fused", "compile", "bf16")  # mirrors common/vision.py (kept import-light)
 
 
 EFFECTOR_DIM = 3
