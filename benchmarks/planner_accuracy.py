@@ -8,7 +8,11 @@ the true next `trajectory_points` effector positions and:
 - the heaviest mode's mean (what `predict_trajectory` and the decoded-plans figure show),
 - the nearest mode's mean (the best the mixture offers), with that mode's mean weight,
 - "stay": the current effector position repeated (a planner must beat this to be useful),
-- the dataset's centroid (what a planner ignoring its inputs would learn).
+- the dataset's centroid (what a planner ignoring its inputs would learn);
+
+and, to see whether the plan uses its goal, the same mixture's figures when each frame gets the
+goal of another chosen frame (a fixed permutation), plus the mean trajectory NLL (world metres,
+masked points marginalised) with the true and with the shuffled goals.
 
     python benchmarks/planner_accuracy.py --planner RUN/planner/checkpoints/last/pretrained_model \
         --dataset DATA/human_play --dataset DATA/robot_demos
@@ -28,7 +32,7 @@ def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, hori
     from lerobot_mimicplay.evaluation.figures import FrameSource, default_horizon, evenly_spaced_frames, latent_plans, load_planner
     from lerobot_mimicplay.evaluation.plans import goal_index
     from lerobot_mimicplay.policies.common.frames import future_indices
-    from lerobot_mimicplay.policies.common.gmm import MixtureParams
+    from lerobot_mimicplay.policies.common.gmm import MixtureParams, mixture_log_prob
 
     policy = load_planner(planner_folder)
     cfg = policy.config
@@ -42,9 +46,11 @@ def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, hori
     truth = torch.from_numpy(source.effector(future.numpy())).float()  # (N, P, 3)
     valid = torch.from_numpy(inside.numpy() & source.valid(future.numpy()))  # (N, P)
     now = torch.from_numpy(source.effector(index)).float()  # (N, 3)
+    goals = goal_index(index, end, horizon)
+    shuffled = goals[np.random.default_rng(0).permutation(len(goals))]
     with torch.no_grad():
-        plans = latent_plans(policy, source, index, goal_index(index, end, horizon))
-        out = policy.planner.trajectory_distribution(plans, now)
+        out = policy.planner.trajectory_distribution(latent_plans(policy, source, index, goals), now)
+        out_shuffled = policy.planner.trajectory_distribution(latent_plans(policy, source, index, shuffled), now)
 
     def error(prediction: torch.Tensor) -> float:  # (N, P, 3) -> mean over valid points, metres
         distance = (prediction - truth).norm(dim=-1)
@@ -53,22 +59,32 @@ def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, hori
     centroid = truth[valid].mean(0).expand_as(truth)
     result = {"dataset": str(dataset_root), "frames": len(index), "goal_horizon": horizon,
               "stay_error_m": error(now[:, None].expand_as(truth)), "centroid_error_m": error(centroid)}
-    if isinstance(out, MixtureParams):
-        means = out.means.unflatten(-1, (points, 3))  # (N, K, P, 3)
-        weights = out.logits.softmax(-1)  # (N, K)
+    mask = valid.repeat_interleave(3, dim=1).float()
+    used = valid.any(-1)
+
+    def mixture_figures(params: MixtureParams) -> dict:
+        means = params.means.unflatten(-1, (points, 3))  # (N, K, P, 3)
+        weights = params.logits.softmax(-1)  # (N, K)
         per_mode = ((means - truth[:, None]).norm(dim=-1) * valid[:, None]).sum(-1) / valid.sum(-1, keepdim=True).clamp(min=1)
         heaviest = weights.argmax(-1)
         nearest = per_mode.argmin(-1)
         rows = torch.arange(len(index))
-        result.update({
+        nll = -mixture_log_prob(params, truth.flatten(1), mask)
+        return {
             "heaviest_mode_error_m": error(means[rows, heaviest]),
             "nearest_mode_error_m": error(means[rows, nearest]),
             "nearest_mode_weight": float(weights[rows, nearest].mean()),
             "mode_weights": weights.mean(0).tolist(),
-            "mean_std_m": float(out.stds.mean()),
-        })
+            "mean_std_m": float(params.stds.mean()),
+            "trajectory_nll": float(nll[used].mean()),
+        }
+
+    if isinstance(out, MixtureParams):
+        result.update(mixture_figures(out))
+        result["shuffled_goal"] = mixture_figures(out_shuffled)
     else:
         result["prediction_error_m"] = error(out.unflatten(-1, (points, 3)))
+        result["shuffled_goal"] = {"prediction_error_m": error(out_shuffled.unflatten(-1, (points, 3)))}
     return result
 
 
@@ -89,6 +105,13 @@ def main() -> None:
         else:
             line += f"prediction {r['prediction_error_m'] * 100:.1f} cm, "
         line += f"stay {r['stay_error_m'] * 100:.1f} cm, centroid {r['centroid_error_m'] * 100:.1f} cm"
+        other = r["shuffled_goal"]
+        if "trajectory_nll" in r:
+            line += (f"; NLL {r['trajectory_nll']:.1f}. Shuffled goals: heaviest mode "
+                     f"{other['heaviest_mode_error_m'] * 100:.1f} cm, nearest {other['nearest_mode_error_m'] * 100:.1f} cm, "
+                     f"NLL {other['trajectory_nll']:.1f}")
+        else:
+            line += f". Shuffled goals: prediction {other['prediction_error_m'] * 100:.1f} cm"
         print(line)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))

@@ -195,6 +195,7 @@ TINY_PLANNER = {
     "goal_horizon_min": 2,
     "goal_horizon_max": 6,
     "trajectory_points": 4,
+    "trajectory_stride": 1,  # tiny episodes; stride > 1 is covered by the index tests
 }
 TINY_CONTROLLER = {
     "vision_resnet_stages": 2,

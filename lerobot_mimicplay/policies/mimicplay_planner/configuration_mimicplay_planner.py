@@ -44,8 +44,13 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
     # positions themselves) in units of 1/`trajectory_scale` metres (10: decimetres, where the motion
     # within the horizon and the head's initial std are of the same size). Outputs are mapped back to
     # world metres (docs/policies.md, "Trajectory target").
+    # The points are 5 frames apart: the authors' release takes 10 points 15 frames apart from 20 Hz
+    # robot data (7.5 s ahead), and the sim hand plays 3x faster than the robot, so 5 frames of
+    # human play cover the same task progress (as the goal horizon below); robot-data planners
+    # ("0% human") use 15. With 1 frame apart (0.5 s) the target is local motion that the goal
+    # hardly informs, and the study's planner learnt to ignore its goal (docs/policies.md).
     trajectory_points: int = 10
-    trajectory_stride: int = 1
+    trajectory_stride: int = 5
     trajectory_frame: str = "relative"
     trajectory_scale: float = 10.0
 
