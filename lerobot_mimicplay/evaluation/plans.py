@@ -61,11 +61,11 @@ def decode_plans(
     truth_valid = inside.numpy() & source.valid(future.numpy())
     plan = latent_plans(policy, source, index, goal)
     effector = source.effector(index)
-    at = torch.from_numpy(effector).float()
+    effector_now = torch.from_numpy(effector).float()
     generator = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        mean = policy.planner.predict_trajectory(plan, at).numpy()
-        out = policy.planner.trajectory_distribution(plan, at)
+        mean = policy.planner.predict_trajectory(plan, effector_now).numpy()
+        out = policy.planner.trajectory_distribution(plan, effector_now)
         samples = None
         if isinstance(out, MixtureParams) and n_samples > 0:
             drawn = torch.stack([mixture_sample(out, generator) for _ in range(n_samples)], dim=1)
