@@ -41,7 +41,7 @@ def run(step: study.Step, log_dir: Path, dry_run: bool) -> None:
         print(" ".join(command))
         return
     log_dir.mkdir(parents=True, exist_ok=True)
-    log = log_dir / f"{step.marker.parent.name}_{step.name.replace(' ', '_')}.log"
+    log = study.step_log(step, log_dir)
     with open(log, "a") as handle:
         result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
     if result.returncode != 0:

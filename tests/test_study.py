@@ -95,3 +95,18 @@ def test_only_the_datasets_the_chosen_methods_need_are_generated(tmp_path):
     everything = study.datasets_needed(study.parse_methods("all"))
     assert everything == {"robot_demos", "human_play", "human_play_50", "prompts", "robot_demos_fair"}
     assert study.datasets_needed(study.parse_methods("act")) >= {"robot_demos_fair"}
+
+
+def test_each_cell_step_logs_to_its_own_file(tmp_path):
+    """Planners of two methods (both in a folder named `planner`) must not append to one log."""
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    log_dir = tmp_path / "logs"
+    logs = [
+        study.step_log(step, log_dir)
+        for key in ("mimicplay", "mimicplay_no_kl")
+        for seed in (0, 1)
+        for step in study.cell_steps(settings, study.METHODS[key], seed)
+    ]
+    assert len(set(logs)) == len(logs)
+    assert log_dir / "runs_mimicplay_seed_0_planner_planner.log" in logs
+    assert all(log.parent == log_dir for log in logs)

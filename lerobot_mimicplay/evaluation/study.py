@@ -100,6 +100,17 @@ class Step:
     output_dir: Path | None = None  # lerobot-train output (for --resume)
 
 
+def step_log(step: Step, log_dir: Path) -> Path:
+    """The log file of `step`, named after its place in the work dir (`log_dir`'s parent), e.g.
+    `runs_mimicplay_seed_0_planner_planner.log`, so two cells' planners never share a log."""
+    folder = step.marker.parent
+    try:
+        parts = folder.relative_to(log_dir.parent).parts
+    except ValueError:  # a step outside the work dir
+        parts = (folder.name,)
+    return log_dir / f"{'_'.join(parts)}_{step.name.replace(' ', '_')}.log"
+
+
 def config_path(settings: StudySettings, name: str) -> Path:
     path = settings.configs_dir / f"{name.format(recipe=settings.recipe)}.json"
     if not path.exists():
