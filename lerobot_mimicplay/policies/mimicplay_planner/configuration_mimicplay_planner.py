@@ -47,7 +47,7 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
     # The points are 5 frames apart: the authors' release takes 10 points 15 frames apart from 20 Hz
     # robot data (7.5 s ahead), and the sim hand plays 3x faster than the robot, so 5 frames of
     # human play cover the same task progress (as the goal horizon below); robot-data planners
-    # ("0% human") use 15. With 1 frame apart (0.5 s) the target is local motion that the goal
+    # ("0 percent human") use 15. With 1 frame apart (0.5 s) the target is local motion that the goal
     # hardly informs, and the study's planner learnt to ignore its goal (docs/policies.md).
     trajectory_points: int = 10
     trajectory_stride: int = 5
