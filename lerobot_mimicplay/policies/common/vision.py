@@ -96,8 +96,6 @@ class ImageEncoder(nn.Module):
         return self.project(self.pool(self.trunk(x)))
 
 
-
-
 class _ChannelsLast(nn.Module):
     """Feeds channels-last images to a module prepared for that layout."""
 
