@@ -104,8 +104,9 @@ def draw_rollouts(args: argparse.Namespace) -> list[Path]:
     from lerobot_mimicplay.evaluation.rollouts import rollout_gifs
 
     method = study.METHODS[args.rollout_method]
-    eval_dir = args.eval_dir or args.work_dir / "eval" / method.key / f"seed_{args.seed}"
-    require_path(eval_dir / "videos", f"lerobot-eval videos of '{method.key}'", study_command(method.key, args.seed, args.work_dir))
+    settings = study.StudySettings(work_dir=args.work_dir)
+    eval_dir = args.eval_dir or study.cell_eval_dir(settings, method, args.seed)
+    require_path(eval_dir, f"lerobot-eval output of '{method.key}'", study_command(method.key, args.seed, args.work_dir))
     prompts = dataset(args, str(args.prompts)) if args.prompts else dataset(args, f"prompts/{method.prompt_source}")
     return rollout_gifs(eval_dir, prompts, args.out_dir, args.tasks.split(","), episode=args.episode)
 

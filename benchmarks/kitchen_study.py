@@ -33,10 +33,12 @@ def run(step: study.Step, log_dir: Path, dry_run: bool) -> None:
     command = step.command
     if step.output_dir is not None and step.output_dir.exists():
         last = study.trained_model(step.output_dir) / "train_config.json"
-        if last.exists():  # interrupted training: continue from the last checkpoint
+        if step.resumable and last.exists():  # interrupted training: continue from the last checkpoint
             command = [study.script("lerobot-train"), f"--config_path={last}", "--resume=true"]
         elif not dry_run:
-            shutil.rmtree(step.output_dir)  # died before its first checkpoint: nothing to keep
+            # A training that died before its first checkpoint, or a half-run evaluation whose
+            # episode log would otherwise get a second copy of its first episodes: nothing to keep.
+            shutil.rmtree(step.output_dir)
     if dry_run:
         print(" ".join(command))
         return
@@ -97,8 +99,7 @@ def main(argv: list[str] | None = None) -> None:
             run(step, log_dir, args.dry_run)
         if args.dry_run:
             continue
-        eval_dir = steps[-1].marker.parent
-        results.add(method.key, seed, study.read_episode_outcomes(eval_dir / "episodes"))
+        results.add(method.key, seed, study.cell_outcomes(steps))
         results.write(meta)
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
 

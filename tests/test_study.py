@@ -29,22 +29,28 @@ def test_every_method_has_its_recipe_files(recipe, tmp_path):
 def test_cells_chain_planner_controller_eval(tmp_path):
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
     steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=1)
-    assert [s.name for s in steps] == ["planner", "controller", "eval"]
-    planner, controller, evaluation = (" ".join(s.command) for s in steps)
+    evals = [f"eval {task}" for task in study.ALL_TASKS]
+    assert [s.name for s in steps] == ["planner", "controller", *evals]
+    planner, controller, *evaluations = (" ".join(s.command) for s in steps)
     assert "--policy.kl_robot_dataset_root=" in planner and "--seed=1" in planner
     assert f"--policy.planner_path={study.trained_model(steps[0].output_dir)}" in controller
-    assert "--env.task=task_1,task_2,task_3,unseen_easy,unseen_medium,unseen_hard" in evaluation
-    assert "--env.episode_log_dir=" in evaluation and "prompts/robot" in evaluation
-    assert "--eval.batch_size=2 --eval.use_async_envs=true" in evaluation  # 20 episodes: two envs
+    assert [s.resumable for s in steps[:2]] == [True, True] and not any(s.resumable for s in steps[2:])
+    eval_dir = study.cell_eval_dir(settings, study.METHODS["mimicplay"], 1)
+    for task, step, evaluation in zip(study.ALL_TASKS, steps[2:], evaluations, strict=True):
+        # One lerobot-eval per task, each in its own folder, so a stopped evaluation keeps finished tasks.
+        assert f"--env.task={task} " in evaluation and step.output_dir == eval_dir / task
+        assert f"--env.episode_log_dir={eval_dir / task / 'episodes'}" in evaluation and "prompts/robot" in evaluation
+        assert "--eval.batch_size=2 --eval.use_async_envs=true" in evaluation  # 20 episodes: two envs
+        assert "--seed=101000" in evaluation  # every task starts from the seed's evaluation seed
     assert study.eval_parallelism(3) == ["--eval.batch_size=1"]
 
     human = study.cell_steps(settings, study.METHODS["mimicplay_human_prompt"], seed=1)
-    assert [s.name for s in human] == ["eval"]  # evaluates mimicplay's controller, trains nothing
-    assert "prompts/human" in " ".join(human[0].command)
+    assert [s.name for s in human] == evals  # evaluates mimicplay's controller, trains nothing
+    assert all("prompts/human" in " ".join(s.command) for s in human)
     assert str(study.run_dir(settings, study.METHODS["mimicplay"], 1)) in " ".join(human[0].command)
 
     act = study.cell_steps(settings, study.METHODS["act"], seed=0)
-    assert [s.name for s in act] == ["controller", "eval"]
+    assert [s.name for s in act] == ["controller", *evals]
     assert "robot_demos_fair" in " ".join(act[0].command)
 
 
@@ -73,6 +79,20 @@ def test_episode_log_parsing(tmp_path):
     assert outcomes["unseen_hard"] == [{SUBGOAL: False, LONG_HORIZON: False}]
     with pytest.raises(FileNotFoundError, match="episode_log_dir"):
         study.read_episode_outcomes(tmp_path / "missing")
+
+
+def test_cell_outcomes_gather_every_task_folder(tmp_path):
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    steps = study.cell_steps(settings, study.METHODS["act"], seed=0)
+    for n, step in enumerate(steps[1:]):
+        task = step.name.removeprefix("eval ")
+        (step.output_dir / "episodes").mkdir(parents=True)
+        records = [{"task": task, "num_completed_subgoals": k, "num_subgoals": 4} for k in range(n + 1)]
+        (step.output_dir / "episodes" / "env_0.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    outcomes = study.cell_outcomes(steps)
+    assert list(outcomes) == list(study.ALL_TASKS)
+    assert [len(outcomes[task]) for task in study.ALL_TASKS] == [1, 2, 3, 4, 5, 6]
+    assert [o[SUBGOAL] for o in outcomes["task_2"]] == [False, True]
 
 
 def test_dry_run_prints_the_commands(tmp_path):
@@ -110,3 +130,36 @@ def test_each_cell_step_logs_to_its_own_file(tmp_path):
     assert len(set(logs)) == len(logs)
     assert log_dir / "runs_mimicplay_seed_0_planner_planner.log" in logs
     assert all(log.parent == log_dir for log in logs)
+
+
+def load_runner():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("kitchen_study", REPO / "benchmarks" / "kitchen_study.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_a_half_run_evaluation_starts_again_from_an_empty_folder(tmp_path):
+    """A stopped lerobot-eval leaves episodes in its log; rerunning into it would count them twice."""
+    runner = load_runner()
+    out = tmp_path / "eval" / "task_1"
+    (out / "episodes").mkdir(parents=True)
+    (out / "episodes" / "env_0.jsonl").write_text('{"task": "task_1"}\n')
+    write = f"import pathlib; p = pathlib.Path({str(out)!r}) / 'episodes'; p.mkdir(parents=True); (p / 'env_0.jsonl').write_text('new')"
+    step = study.Step("eval task_1", [sys.executable, "-c", write], out / "STUDY_DONE", out)
+    runner.run(step, tmp_path / "logs", dry_run=False)
+    assert (out / "episodes" / "env_0.jsonl").read_text() == "new" and step.marker.exists()
+
+
+def test_an_interrupted_training_resumes_from_its_last_checkpoint(tmp_path, capsys):
+    runner = load_runner()
+    out = tmp_path / "runs" / "controller"
+    config = study.trained_model(out) / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text("{}")
+    step = study.Step("controller", ["lerobot-train", "--config_path=recipe.json"], out / "STUDY_DONE", out, resumable=True)
+    runner.run(step, tmp_path / "logs", dry_run=True)
+    assert capsys.readouterr().out.split()[1:] == [f"--config_path={config}", "--resume=true"]
+    assert config.exists()  # the checkpoint is kept

@@ -181,9 +181,11 @@ def rollout_gifs(
 
     written = []
     for task in tqdm(tasks, desc="rollout GIFs"):
-        rollout, fps = read_video(rollout_video_path(eval_dir, task, episode))
+        # The study runs one lerobot-eval per task, into eval_dir/<task>; a plain run has one folder.
+        task_dir = Path(eval_dir) / task if (Path(eval_dir) / task).is_dir() else Path(eval_dir)
+        rollout, fps = read_video(rollout_video_path(task_dir, task, episode))
         prompt, prompt_fps = prompt_video(prompt_root, task, camera or OBS_IMAGE_LEFT)
-        success = rollout_success(eval_dir, task, episode)
+        success = rollout_success(task_dir, task, episode)
         outcome = "" if success is None else (": success" if success else ": failed")
         caption = f"rollout {task}{outcome} (left, right, wrist)"
         written.append(write_side_by_side_gif(rollout, fps, prompt, prompt_fps, Path(out_dir) / f"rollout_{task}.gif", caption))

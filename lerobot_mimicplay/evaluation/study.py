@@ -97,7 +97,8 @@ class Step:
     name: str
     command: list[str]
     marker: Path
-    output_dir: Path | None = None  # lerobot-train output (for --resume)
+    output_dir: Path | None = None  # the command's --output_dir, cleared if the step died before `marker`
+    resumable: bool = False  # lerobot-train: continue from the last checkpoint instead of clearing
 
 
 def step_log(step: Step, log_dir: Path) -> Path:
@@ -132,7 +133,7 @@ def train_step(settings: StudySettings, name: str, config: str, dataset: str, ou
         f"--dataset.repo_id=local/{dataset}", f"--dataset.root={settings.data(dataset)}",
         f"--output_dir={output_dir}", f"--seed={seed}", "--policy.push_to_hub=false", *extra,
     ]
-    return Step(name, command, output_dir / "STUDY_DONE", output_dir)
+    return Step(name, command, output_dir / "STUDY_DONE", output_dir, resumable=True)
 
 
 def eval_parallelism(n_episodes: int) -> list[str]:
@@ -144,8 +145,40 @@ def eval_parallelism(n_episodes: int) -> list[str]:
     return ["--eval.batch_size=2", "--eval.use_async_envs=true"]
 
 
+def cell_eval_dir(settings: StudySettings, method: Method, seed: int) -> Path:
+    """WORK_DIR/eval/METHOD/seed_S: one `lerobot-eval` output folder per task inside it."""
+    return settings.work_dir / "eval" / method.key / f"seed_{seed}"
+
+
+def eval_step(settings: StudySettings, method: Method, seed: int, task: str, policy: Path, output_dir: Path) -> Step:
+    """`lerobot-eval` of one task. One command per task, so an interrupted evaluation (up to ~90 min
+    for six tasks here) keeps its finished tasks. Every task starts from the same evaluation seed,
+    as a multi-task `lerobot-eval` run does."""
+    command = [
+        script("lerobot-eval"), f"--policy.path={policy}",
+        "--env.type=mimicplay_kitchen", f"--env.task={task}",
+        f"--env.observation_height={settings.image_size}", f"--env.observation_width={settings.image_size}",
+        f"--env.episode_log_dir={output_dir / 'episodes'}",
+        f"--eval.n_episodes={settings.eval_episodes}", *eval_parallelism(settings.eval_episodes),
+        f"--seed={EVAL_SEED_BASE + 1000 * seed}", f"--output_dir={output_dir}",
+    ]
+    if method.controller_config in PROMPTED:
+        command.append(f"--policy.prompt_dataset_root={settings.data('prompts') / method.prompt_source}")
+    return Step(f"eval {task}", command, output_dir / "STUDY_DONE", output_dir)
+
+
+def cell_outcomes(steps: list[Step]) -> dict[str, list[dict[str, bool]]]:
+    """Per task, the episode outcomes of a finished cell, from the episode logs of its eval steps."""
+    outcomes: dict[str, list[dict[str, bool]]] = {}
+    for step in steps:
+        if step.name.startswith("eval "):
+            for task, episodes in read_episode_outcomes(step.marker.parent / "episodes").items():
+                outcomes.setdefault(task, []).extend(episodes)
+    return outcomes
+
+
 def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]:
-    """Train (planner, controller) unless the method evaluates another's, then evaluate all tasks."""
+    """Train (planner, controller) unless the method evaluates another's, then evaluate each task."""
     base = run_dir(settings, method, seed)
     steps: list[Step] = []
     controller_dir = base / "controller"
@@ -159,18 +192,9 @@ def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]
         if method.controller_config in PROMPTED:
             controller_args.append(f"--policy.prompt_dataset_root={settings.data('prompts') / 'robot'}")
         steps.append(train_step(settings, "controller", method.controller_config, method.robot_data, controller_dir, seed, controller_args))
-    eval_dir = settings.work_dir / "eval" / method.key / f"seed_{seed}"
-    eval_command = [
-        script("lerobot-eval"), f"--policy.path={trained_model(controller_dir)}",
-        "--env.type=mimicplay_kitchen", f"--env.task={','.join(ALL_TASKS)}",
-        f"--env.observation_height={settings.image_size}", f"--env.observation_width={settings.image_size}",
-        f"--env.episode_log_dir={eval_dir / 'episodes'}",
-        f"--eval.n_episodes={settings.eval_episodes}", *eval_parallelism(settings.eval_episodes),
-        f"--seed={EVAL_SEED_BASE + 1000 * seed}", f"--output_dir={eval_dir}",
-    ]
-    if method.controller_config in PROMPTED:
-        eval_command.append(f"--policy.prompt_dataset_root={settings.data('prompts') / method.prompt_source}")
-    steps.append(Step("eval", eval_command, eval_dir / "STUDY_DONE"))
+    eval_dir = cell_eval_dir(settings, method, seed)
+    for task in ALL_TASKS:
+        steps.append(eval_step(settings, method, seed, task, trained_model(controller_dir), eval_dir / task))
     return steps
 
 
