@@ -143,7 +143,12 @@ def test_recipes_parse_as_lerobot_train_configs():
     assert {"planner_paper", "planner_cpu", "controller_paper", "controller_cpu"} <= names
     assert {"gcbc_paper", "planner_cpu_wo_gmm", "planner_cpu_wo_kl", "planner_cpu_0pct_human"} <= names
     parsed = {p.stem: draccus.parse(TrainPipelineConfig, str(p), args=[]) for p in recipes}
-    assert parsed["planner_paper"].policy.goal_horizon_max == 600 and parsed["planner_paper"].policy.kl_weight == 1000
+    assert parsed["planner_paper"].policy.kl_weight == 1000
+    # Goal ranges in task progress (docs/policies.md): a third on the 3x-faster human play, like the stride.
+    for stem, data in (("planner_paper", "human"), ("planner_cpu", "human"), ("planner_paper_0pct_human", "robot")):
+        policy = parsed[stem].policy
+        expected = (70, 200, 5) if data == "human" else (200, 600, 15)
+        assert (policy.goal_horizon_min, policy.goal_horizon_max, policy.trajectory_stride) == expected, stem
     assert parsed["planner_cpu_wo_gmm"].policy.use_gmm is False
     assert parsed["planner_cpu_wo_kl"].policy.kl_weight == 0
     assert parsed["planner_cpu_0pct_human"].dataset.root == "data/robot_demos"
