@@ -8,7 +8,10 @@ the true next `trajectory_points` effector positions and:
 - the heaviest mode's mean (what `predict_trajectory` and the decoded-plans figure show),
 - the nearest mode's mean (the best the mixture offers), with that mode's mean weight,
 - "stay": the current effector position repeated (a planner must beat this to be useful),
-- the dataset's centroid (what a planner ignoring its inputs would learn);
+- the dataset's centroid (what a planner ignoring its inputs would learn),
+- an oracle that knows the effector position at the goal frame (the planner sees only the goal
+  image) and moves there in a straight line at constant speed: how much reading the hand's
+  position off the goal image alone could give;
 
 and, to see whether the plan uses its goal, the same mixture's figures when each frame gets the
 goal of another chosen frame (a fixed permutation), plus the mean trajectory NLL (world metres,
@@ -57,8 +60,13 @@ def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, hori
         return float(distance[valid].mean())
 
     centroid = truth[valid].mean(0).expand_as(truth)
+    goal_position = torch.from_numpy(source.effector(goals)).float()  # (N, 3)
+    gap = torch.from_numpy(goals - index).float().clamp(min=1)  # goals are clamped to the episode's end
+    progress = (torch.arange(1, points + 1) * cfg.trajectory_stride / gap[:, None]).clamp(max=1)  # (N, P)
+    oracle = now[:, None] + progress[..., None] * (goal_position - now)[:, None]
     result = {"dataset": str(dataset_root), "frames": len(index), "goal_horizon": horizon,
-              "stay_error_m": error(now[:, None].expand_as(truth)), "centroid_error_m": error(centroid)}
+              "stay_error_m": error(now[:, None].expand_as(truth)), "centroid_error_m": error(centroid),
+              "oracle_goal_line_error_m": error(oracle)}
     mask = valid.repeat_interleave(3, dim=1).float()
     used = valid.any(-1)
 
@@ -104,7 +112,8 @@ def main() -> None:
                      f"{r['nearest_mode_error_m'] * 100:.1f} cm (weight {r['nearest_mode_weight']:.2f}), ")
         else:
             line += f"prediction {r['prediction_error_m'] * 100:.1f} cm, "
-        line += f"stay {r['stay_error_m'] * 100:.1f} cm, centroid {r['centroid_error_m'] * 100:.1f} cm"
+        line += (f"stay {r['stay_error_m'] * 100:.1f} cm, centroid {r['centroid_error_m'] * 100:.1f} cm, "
+                 f"oracle line to the goal's effector {r['oracle_goal_line_error_m'] * 100:.1f} cm")
         other = r["shuffled_goal"]
         if "trajectory_nll" in r:
             line += (f"; NLL {r['trajectory_nll']:.1f}. Shuffled goals: heaviest mode "

@@ -275,5 +275,7 @@ def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_pl
     assert abs(sum(gmm["mode_weights"]) - 1) < 1e-5
     # The synthetic paths are smooth: staying put beats the centroid, as on real data.
     assert gmm["stay_error_m"] < gmm["centroid_error_m"]
+    # ... and on them a straight line towards the goal frame's effector beats staying put.
+    assert gmm["oracle_goal_line_error_m"] < 0.5 * gmm["stay_error_m"]
     mse = accuracy.planner_accuracy(mse_planner_checkpoint, robot_demos_root, frames=6, horizon=4)
     assert mse["prediction_error_m"] > 0 and "heaviest_mode_error_m" not in mse
