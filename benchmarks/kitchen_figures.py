@@ -95,7 +95,7 @@ def draw_embeddings(args: argparse.Namespace) -> list[Path]:
     result = domain_overlap_figure(planners, dataset(args, args.human_dataset), dataset(args, args.robot_dataset), overlap_png,
                                    count=args.frames_per_domain, reference=list(planners)[-1], seed=args.seed)
     print(f"kNN domain-mixing scores: {result['scores']} (relative to {result['reference']}: "
-          f"{result['relative_difference']})")
+          f"{result['relative_difference']}); KL term over the same frames: {result['feature_kl']}")
     return [tasks_png, overlap_png, overlap_png.with_suffix(".json")]
 
 

@@ -179,6 +179,18 @@ def test_embedding_figures_on_tiny_data(planner_checkpoint, mse_planner_checkpoi
     assert json.loads((tmp_path / "domains.json").read_text()) == result
     assert set(result["scores"]) == {"kl", "no_kl"} and result["frames_per_domain"] == 30
     assert result["relative_difference"]["kl"] == pytest.approx(result["scores"]["kl"] / result["scores"]["no_kl"] - 1)
+    assert set(result["feature_kl"]) == {"kl", "no_kl"} and all(v >= 0 for v in result["feature_kl"].values())
+
+
+def test_domain_kl_is_zero_for_one_distribution_and_grows_with_a_shift():
+    from lerobot_mimicplay.evaluation.embeddings import domain_kl
+
+    rng = np.random.default_rng(0)
+    human = rng.normal(size=(4000, 8)).astype(np.float32)
+    same = rng.normal(size=(4000, 8)).astype(np.float32)
+    assert domain_kl(human, same) < 0.01
+    # Shifted by one std in every dimension: KL of unit Gaussians is 0.5 per dimension.
+    assert domain_kl(human, same + 1) == pytest.approx(0.5, abs=0.05)
 
 
 # --------------------------------------------------------------------------------- rollout GIFs

@@ -123,6 +123,16 @@ def domain_features(
     return tuple(encode_frames(policy, s, i).flatten(1).numpy() for s, i in zip((human, robot), picked))  # type: ignore[return-value]
 
 
+def domain_kl(human: np.ndarray, robot: np.ndarray) -> float:
+    """The stage-1 KL term itself over these frames (moments per feature dimension): what the
+    KL loss lowers, as against the kNN score, which asks whether the domains mix locally."""
+    import torch
+
+    from lerobot_mimicplay.policies.common.kl import domain_feature_kl
+
+    return float(domain_feature_kl(torch.from_numpy(robot), torch.from_numpy(human)))
+
+
 def domain_overlap_figure(
     planners: dict[str, str | Path | Any],
     human_root: str | Path,
@@ -135,7 +145,8 @@ def domain_overlap_figure(
 ) -> dict[str, Any]:
     """t-SNE of visual features, human-play vs robot frames, one panel per planner, with the kNN
     mixing score (raw feature space) of each; `reference` (e.g. the w/o-KL planner) gets the others'
-    relative differences. Writes `out_png` and the numbers as JSON beside it; returns the numbers."""
+    relative differences, and the KL term's own value per planner. Writes `out_png` and the numbers
+    as JSON beside it; returns the numbers."""
     from tqdm import tqdm
 
     if reference is not None and reference not in planners:
@@ -144,6 +155,7 @@ def domain_overlap_figure(
     first = next(iter(policies.values()))
     sources = [FrameSource.open(r, first.config.effector_key, first.config.effector_valid_key) for r in (human_root, robot_root)]
     scores: dict[str, float] = {}
+    feature_kls: dict[str, float] = {}
     layouts: dict[str, tuple[np.ndarray, int]] = {}
     for name, policy in tqdm(policies.items(), desc="domain features"):
         for source in sources:
@@ -151,11 +163,14 @@ def domain_overlap_figure(
         human, robot = domain_features(policy, *sources, count, seed)
         n = min(len(human), len(robot))
         scores[name] = knn_domain_mixing(human, robot, k, seed)
+        feature_kls[name] = domain_kl(human, robot)
         layouts[name] = (tsne_2d(np.concatenate([human[:n], robot[:n]]), seed), n)
     result: dict[str, Any] = {
         "metric": f"kNN domain-mixing score, k={k}, raw planner visual features (both views), balanced domains",
         "human_dataset": str(human_root), "robot_dataset": str(robot_root),
         "frames_per_domain": min(n for _, n in layouts.values()), "scores": scores,
+        "feature_kl_metric": "KL(Q_robot || Q_human) of per-dimension Gaussians, the planner's KL loss term",
+        "feature_kl": feature_kls,
     }
     if reference is not None:
         result["reference"] = reference
