@@ -99,6 +99,7 @@ class Step:
     marker: Path
     output_dir: Path | None = None  # the command's --output_dir, cleared if the step died before `marker`
     resumable: bool = False  # lerobot-train: continue from the last checkpoint instead of clearing
+    episode_log: Path | None = None  # lerobot-eval's --env.episode_log_dir: the outcomes it wrote
 
 
 def step_log(step: Step, log_dir: Path) -> Path:
@@ -150,10 +151,12 @@ def cell_eval_dir(settings: StudySettings, method: Method, seed: int) -> Path:
     return settings.work_dir / "eval" / method.key / f"seed_{seed}"
 
 
-def eval_step(settings: StudySettings, method: Method, seed: int, task: str, policy: Path, output_dir: Path) -> Step:
+def eval_step(settings: StudySettings, method: Method, seed: int, task: str) -> Step:
     """`lerobot-eval` of one task. One command per task, so an interrupted evaluation (up to ~90 min
     for six tasks here) keeps its finished tasks. Every task starts from the same evaluation seed,
     as a multi-task `lerobot-eval` run does."""
+    output_dir = cell_eval_dir(settings, method, seed) / task
+    policy = trained_model(run_dir(settings, method, seed) / "controller")
     command = [
         script("lerobot-eval"), f"--policy.path={policy}",
         "--env.type=mimicplay_kitchen", f"--env.task={task}",
@@ -164,15 +167,15 @@ def eval_step(settings: StudySettings, method: Method, seed: int, task: str, pol
     ]
     if method.controller_config in PROMPTED:
         command.append(f"--policy.prompt_dataset_root={settings.data('prompts') / method.prompt_source}")
-    return Step(f"eval {task}", command, output_dir / "STUDY_DONE", output_dir)
+    return Step(f"eval {task}", command, output_dir / "STUDY_DONE", output_dir, episode_log=output_dir / "episodes")
 
 
 def cell_outcomes(steps: list[Step]) -> dict[str, list[dict[str, bool]]]:
     """Per task, the episode outcomes of a finished cell, from the episode logs of its eval steps."""
     outcomes: dict[str, list[dict[str, bool]]] = {}
     for step in steps:
-        if step.name.startswith("eval "):
-            for task, episodes in read_episode_outcomes(step.marker.parent / "episodes").items():
+        if step.episode_log is not None:
+            for task, episodes in read_episode_outcomes(step.episode_log).items():
                 outcomes.setdefault(task, []).extend(episodes)
     return outcomes
 
@@ -192,9 +195,7 @@ def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]
         if method.controller_config in PROMPTED:
             controller_args.append(f"--policy.prompt_dataset_root={settings.data('prompts') / 'robot'}")
         steps.append(train_step(settings, "controller", method.controller_config, method.robot_data, controller_dir, seed, controller_args))
-    eval_dir = cell_eval_dir(settings, method, seed)
-    for task in ALL_TASKS:
-        steps.append(eval_step(settings, method, seed, task, trained_model(controller_dir), eval_dir / task))
+    steps.extend(eval_step(settings, method, seed, task) for task in ALL_TASKS)
     return steps
 
 
