@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.dry_run:
             continue
         results.add(method.key, seed, study.cell_outcomes(steps))
-        results.write(meta)
+        results.write(meta, tuple(study.METHODS))
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
 
 

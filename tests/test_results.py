@@ -25,7 +25,7 @@ def test_results_round_trip_and_summaries(tmp_path):
     resumed = StudyResults(path)  # a new run picks up the finished cell
     assert resumed.has("mimicplay", 0)
     resumed.add("mimicplay", 1, {"task_1": [episode_outcome(3, 3), episode_outcome(3, 3)]})
-    resumed.write({"recipe": "cpu", "git_commit": "abc", "machine": "test"})
+    resumed.write({"recipe": "cpu", "git_commit": "abc", "machine": "test"}, ("mimicplay", "act", "diffusion"))
 
     data = json.loads(path.read_text())
     cell = data["methods"]["mimicplay"]["task_1"]
@@ -35,3 +35,6 @@ def test_results_round_trip_and_summaries(tmp_path):
     assert (cell["n_episodes"], cell["n_seeds"]) == (4, 2)
     table = path.with_suffix(".md").read_text()
     assert "| mimicplay | 1.00 ± 0.00 (n=4, seeds=2) | 0.75 ± 0.25 (n=4, seeds=2) |" in table
+    # The methods with no finished cell are named, not silently missing.
+    assert data["pending_methods"] == ["act", "diffusion"]
+    assert "Not run yet (no finished cell): act, diffusion." in table

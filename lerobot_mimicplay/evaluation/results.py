@@ -78,14 +78,17 @@ class StudyResults:
             for method, raw in self.data["raw"].items()
         }
 
-    def write(self, meta: dict[str, Any]) -> None:
+    def write(self, meta: dict[str, Any], expected_methods: tuple[str, ...] = ()) -> None:
+        """`expected_methods`: the study's method keys; those without a finished cell are listed as
+        `pending_methods`, so a partial results file says what it lacks instead of omitting it."""
         self.data["meta"] = meta
         self.data["methods"] = self.summaries()
+        self.data["pending_methods"] = [m for m in expected_methods if m not in self.data["raw"]]
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.data, indent=2))
         tmp.replace(self.path)
-        self.path.with_suffix(".md").write_text(markdown_table(self.data["methods"], meta))
+        self.path.with_suffix(".md").write_text(markdown_table(self.data["methods"], meta, self.data["pending_methods"]))
         self._write_bar_chart()
 
     def _write_bar_chart(self) -> None:
@@ -101,8 +104,9 @@ class StudyResults:
             logger.warning("%s not written: %s", self.path.with_suffix(".png"), err)
 
 
-def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any]) -> str:
-    """Paper layout: one row per method, Subgoal / Long horizon columns per task, mean ± std."""
+def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any], pending: list[str] | None = None) -> str:
+    """Paper layout: one row per method, Subgoal / Long horizon columns per task, mean ± std; then
+    the methods with no finished cell yet."""
     tasks = sorted({task for cells in methods.values() for task in cells})
     header = "| method | " + " | ".join(f"{t} Subgoal | {t} Long horizon" for t in tasks) + " |"
     rule = "|---|" + "---|---|" * len(tasks)
@@ -130,4 +134,6 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
         rule,
         *rows,
     ]
+    if pending:
+        lines += ["", f"Not run yet (no finished cell): {', '.join(pending)}."]
     return "\n".join(lines) + "\n"
