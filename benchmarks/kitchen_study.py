@@ -7,27 +7,33 @@
 Every step is a real command (mimicplay-generate, lerobot-train, lerobot-eval), logged under
 WORK_DIR/logs. A finished step is not redone; an interrupted training resumes from its last
 checkpoint (`lerobot-train --resume=true`). `benchmarks/results/kitchen.json` (+ .md) is rewritten
-after every finished cell.
+after every finished cell, each cell with how its models were trained.
+
+A finished training whose recipe (configs/policy/) changed since is not reused silently: the
+runner stops and names the changed fields. `--retrain-stale` moves such a run, and everything of
+its cell that came after it, to WORK_DIR/stale/TIME/ (nothing is deleted) and redoes them.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from lerobot_mimicplay.evaluation import study
+from lerobot_mimicplay.evaluation import provenance, study
 from lerobot_mimicplay.evaluation.results import StudyResults, git_commit, machine_description
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run(step: study.Step, log_dir: Path, dry_run: bool) -> None:
+def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown") -> None:
     if step.marker.exists():
         return
     command = step.command
@@ -49,7 +55,45 @@ def run(step: study.Step, log_dir: Path, dry_run: bool) -> None:
     if result.returncode != 0:
         raise SystemExit(f"step '{step.name}' failed (exit {result.returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
-    step.marker.write_text("ok\n")
+    step.marker.write_text(provenance.marker_record(commit))
+
+
+def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
+    """The first finished step of a cell that no longer holds, and why: a training whose recipe
+    changed, or an evaluation of a model retrained after it. Everything after it depends on it."""
+    for index, step in enumerate(steps):
+        if not step.marker.exists() or step.output_dir is None:
+            continue
+        if step.resumable:
+            drift = provenance.recipe_drift(step.command, step.output_dir)
+            if drift:
+                return index, [f"{step.output_dir} was trained with another recipe (trained -> recipe now):", *drift]
+        elif provenance.evaluation_outdated(step.command, step.marker):
+            return index, [f"{step.output_dir} evaluated a model that was retrained (or removed) after it"]
+    return None, []
+
+
+def set_aside(steps: list[study.Step], work_dir: Path) -> Path:
+    """Move the steps' outputs to WORK_DIR/stale/TIME/, keeping their place in the work dir."""
+    target = work_dir / "stale" / time.strftime("%Y%m%d-%H%M%S")
+    for step in steps:
+        if step.output_dir is not None and step.output_dir.exists():
+            destination = target / step.output_dir.relative_to(work_dir)
+            destination.parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(str(step.output_dir), str(destination))
+    return target
+
+
+def cell_provenance(method: study.Method, steps: list[study.Step]) -> dict:
+    """How the cell's models were trained, from their checkpoints (kitchen.json's `_provenance`)."""
+    record: dict = {
+        step.name: provenance.training_summary(step.output_dir, step.marker)
+        for step in steps
+        if step.resumable and step.output_dir is not None and step.marker.exists()
+    }
+    if method.evaluates is not None:
+        record["evaluates"] = method.evaluates
+    return record
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -63,6 +107,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--human-play-minutes", type=float, default=10.0)
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
+    parser.add_argument(
+        "--retrain-stale", action="store_true",
+        help="set aside (WORK_DIR/stale/) and redo finished runs whose recipe changed, instead of stopping",
+    )
     args = parser.parse_args(argv)
 
     methods = study.parse_methods(args.methods)
@@ -74,32 +122,52 @@ def main(argv: list[str] | None = None) -> None:
     )
     log_dir = settings.work_dir / "logs"
     needed = study.datasets_needed(methods)
+    commit = git_commit(REPO)
     for step in tqdm(study.data_steps(settings, None, needed), desc="datasets", disable=args.dry_run):
-        run(step, log_dir, args.dry_run)
+        run(step, log_dir, args.dry_run, commit)
     extra = 0
     if not args.dry_run:
         human_s, _ = study.dataset_seconds(settings.data("human_play"))
         robot_s, robot_episodes = study.dataset_seconds(settings.data("robot_demos"))
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
     if "robot_demos_fair" in needed:
-        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run)
+        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit)
 
     results = StudyResults(args.results)
     meta = {
-        "recipe": args.recipe, "git_commit": git_commit(REPO), "machine": machine_description(),
+        "recipe": args.recipe, "git_commit": commit, "machine": machine_description(),
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
     }
     cells = [(m, s) for m in methods for s in seeds]
     for method, seed in tqdm(cells, desc="cells", disable=args.dry_run):
-        if results.has(method.key, seed):
-            continue
         steps = study.cell_steps(settings, method, seed)
+        stale, reasons = first_stale_step(steps)
+        if stale is not None:
+            report = f"{method.key} seed {seed} is out of date:\n  " + "\n  ".join(reasons)
+            if not (args.retrain_stale or args.dry_run):
+                raise SystemExit(
+                    f"{report}\nRerun with --retrain-stale to move it and the rest of its cell to "
+                    f"{settings.work_dir / 'stale'} (nothing is deleted) and redo them, or use a new --work-dir."
+                )
+            print(report, file=sys.stderr)
+            if not args.dry_run:
+                target = set_aside(steps[stale:], settings.work_dir)
+                # Its published outcomes go with it; kitchen.json is rewritten when the redone cell finishes.
+                dropped = {"method": method.key, "seed": seed, **results.drop(method.key, seed)}
+                target.mkdir(parents=True, exist_ok=True)
+                (target / "results_cell.json").write_text(json.dumps(dropped, indent=2))
+                print(f"set aside in {target}", file=sys.stderr)
+        elif results.has(method.key, seed):
+            if results.provenance(method.key, seed) is None and not args.dry_run:  # a cell from before provenance
+                results.set_provenance(method.key, seed, cell_provenance(method, steps))
+                results.write(meta, tuple(study.METHODS))
+            continue
         for step in steps:
-            run(step, log_dir, args.dry_run)
+            run(step, log_dir, args.dry_run, commit)
         if args.dry_run:
             continue
-        results.add(method.key, seed, study.cell_outcomes(steps))
+        results.add(method.key, seed, study.cell_outcomes(steps), cell_provenance(method, steps))
         results.write(meta, tuple(study.METHODS))
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
 

@@ -38,3 +38,26 @@ def test_results_round_trip_and_summaries(tmp_path):
     # The methods with no finished cell are named, not silently missing.
     assert data["pending_methods"] == ["act", "diffusion"]
     assert "Not run yet (no finished cell): act, diffusion." in table
+
+
+def test_cells_carry_how_they_were_trained_and_can_be_dropped(tmp_path):
+    path = tmp_path / "kitchen.json"
+    results = StudyResults(path)
+    trained = {"controller": {"policy": "mimicplay", "steps": 3000, "batch_size": 16, "lr": 0.0001,
+                              "scheduler": {"type": "mimicplay_step_decay", "decay_factor": 0.1, "milestones": [0.3, 0.6]},
+                              "git_commit": "5c530db1234567", "finished": "2026-12-12T19:40:00+00:00"}}
+    results.add("mimicplay", 0, {"task_1": [episode_outcome(1, 3)]}, trained)
+    results.add("mimicplay", 1, {"task_1": [episode_outcome(3, 3)]})
+    results.write({"recipe": "cpu"})
+    table = path.with_suffix(".md").read_text()
+    assert "- mimicplay seed 0: controller 3000 steps, batch 16, lr 0.0001 (x0.1 at 30%, 60% of the steps), commit 5c530db123" in table
+    assert set(json.loads(path.read_text())["methods"]["mimicplay"]) == {"task_1"}  # provenance is no task
+
+    resumed = StudyResults(path)
+    assert resumed.provenance("mimicplay", 0) == trained and resumed.provenance("mimicplay", 1) is None
+    dropped = resumed.drop("mimicplay", 0)
+    assert dropped["task_1"] == [episode_outcome(1, 3)] and dropped["_provenance"] == trained
+    assert not resumed.has("mimicplay", 0) and resumed.has("mimicplay", 1)
+    assert resumed.summaries()["mimicplay"]["task_1"]["n_seeds"] == 1
+    resumed.drop("mimicplay", 1)
+    assert "mimicplay" not in resumed.summaries()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_mimicplay.evaluation import study
+from lerobot_mimicplay.evaluation import provenance, study
 from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL
 
 REPO = Path(__file__).resolve().parents[1]
@@ -163,3 +163,106 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(tmp_path, caps
     runner.run(step, tmp_path / "logs", dry_run=True)
     assert capsys.readouterr().out.split()[1:] == [f"--config_path={config}", "--resume=true"]
     assert config.exists()  # the checkpoint is kept
+
+
+def finish_training(step: study.Step, trained_with: dict) -> None:
+    """Fake a finished `lerobot-train`: its checkpoint's train_config.json and the done-marker."""
+    config = study.trained_model(step.output_dir) / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text(json.dumps(trained_with))
+    step.marker.write_text(provenance.marker_record("abc123"))
+
+
+def finish_evaluation(step: study.Step) -> None:
+    step.output_dir.mkdir(parents=True)
+    step.marker.write_text(provenance.marker_record("abc123"))
+
+
+def test_recipe_drift_names_the_changed_fields_and_ignores_the_commands_own(tmp_path):
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps({"steps": 3000, "dataset": {"root": "data/x"},
+                                  "policy": {"optimizer_lr": 0.0001, "scheduler_milestones": [0.9]}}))
+    out = tmp_path / "run"
+    command = ["lerobot-train", f"--config_path={recipe}", "--dataset.root=/elsewhere"]
+    config = out / provenance.TRAINED_MODEL / "train_config.json"
+    config.parent.mkdir(parents=True)
+    trained = {"steps": 3000, "dataset": {"root": "/elsewhere"}, "policy": {"optimizer_lr": 1e-4, "scheduler_milestones": [0.3, 0.6]}}
+    config.write_text(json.dumps(trained))
+    assert provenance.recipe_drift(command, out) == ["policy.scheduler_milestones: [0.3, 0.6] -> [0.9]"]
+    trained["policy"]["scheduler_milestones"] = [0.9]
+    config.write_text(json.dumps(trained))
+    assert provenance.recipe_drift(command, out) == []  # 1e-4 == 0.0001, and dataset.root is the command's
+
+
+def test_a_cell_trained_with_an_old_recipe_is_found_and_set_aside_whole(tmp_path):
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
+    planner, controller, *evaluations = steps
+    recipe = {name: json.loads((settings.configs_dir / f"{name}.json").read_text()) for name in ("planner_cpu", "controller_cpu")}
+    finish_training(planner, recipe["planner_cpu"])
+    finish_training(controller, recipe["controller_cpu"])
+    for step in evaluations:
+        finish_evaluation(step)
+    assert runner.first_stale_step(steps) == (None, [])
+
+    old = json.loads(json.dumps(recipe["controller_cpu"]))
+    old["steps"] = recipe["controller_cpu"]["steps"] // 2
+    (study.trained_model(controller.output_dir) / "train_config.json").write_text(json.dumps(old))
+    index, reasons = runner.first_stale_step(steps)
+    assert index == 1 and reasons[1] == f"steps: {old['steps']} -> {recipe['controller_cpu']['steps']}"
+
+    target = runner.set_aside(steps[index:], tmp_path)
+    assert planner.marker.exists()  # the planner still matches its recipe: kept
+    assert not controller.output_dir.exists() and not evaluations[0].output_dir.exists()
+    kept = target / controller.output_dir.relative_to(tmp_path) / provenance.TRAINED_MODEL / "train_config.json"
+    assert json.loads(kept.read_text()) == old  # moved, not deleted
+
+
+def test_an_evaluation_of_a_model_retrained_since_is_stale(tmp_path):
+    import os
+
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    # The human-prompt cell trains nothing: it evaluates mimicplay's controller.
+    mimicplay_controller = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)[1]
+    finish_training(mimicplay_controller, json.loads((settings.configs_dir / "controller_cpu.json").read_text()))
+    evaluations = study.cell_steps(settings, study.METHODS["mimicplay_human_prompt"], seed=0)
+    for step in evaluations:
+        finish_evaluation(step)
+    assert runner.first_stale_step(evaluations) == (None, [])
+    later = evaluations[0].marker.stat().st_mtime + 60
+    os.utime(mimicplay_controller.marker, (later, later))  # retrained after the evaluations ran
+    index, reasons = runner.first_stale_step(evaluations)
+    assert index == 0 and "retrained" in reasons[0]
+
+
+def test_training_provenance_reads_the_checkpoint_and_marker(tmp_path):
+    out = tmp_path / "run"
+    step = study.Step("controller", [], out / "STUDY_DONE", out, resumable=True)
+    out.mkdir()
+    finish_training(step, {"steps": 3000, "batch_size": 16, "policy": {"type": "mimicplay"},
+                           "optimizer": {"lr": 1e-4}, "scheduler": {"type": "mimicplay_step_decay", "milestones": [0.9],
+                                                                    "decay_factor": 0.1, "num_warmup_steps": None}})
+    summary = provenance.training_summary(out, step.marker)
+    assert summary["steps"] == 3000 and summary["lr"] == 1e-4 and summary["git_commit"] == "abc123"
+    assert summary["scheduler"] == {"type": "mimicplay_step_decay", "milestones": [0.9], "decay_factor": 0.1}
+    (out / "STUDY_DONE").write_text("ok\n")  # a marker from before markers held a record
+    assert provenance.training_summary(out, step.marker)["git_commit"] == "unknown"
+
+
+def test_the_runner_stops_on_a_stale_cell_and_names_the_fix(tmp_path):
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    for name in ("robot_demos", "human_play", "prompts"):  # finished datasets: nothing to generate
+        (settings.data(name) / "meta").mkdir(parents=True)
+        (settings.data(name) / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 30, "total_episodes": 2}))
+        (settings.data(name) / "STUDY_DONE").write_text("ok\n")
+    planner, controller, *_ = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
+    finish_training(planner, json.loads((settings.configs_dir / "planner_cpu.json").read_text()))
+    old = json.loads((settings.configs_dir / "controller_cpu.json").read_text())
+    old["batch_size"] += 1
+    finish_training(controller, old)
+    with pytest.raises(SystemExit, match="(?s)controller was trained with another recipe.*batch_size.*--retrain-stale"):
+        runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json")])
+    assert controller.marker.exists()  # nothing was moved or redone without the flag

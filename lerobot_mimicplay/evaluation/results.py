@@ -65,18 +65,42 @@ class StudyResults:
     def has(self, method: str, seed: int) -> bool:
         return str(seed) in self.data["raw"].get(method, {}).get("_seeds", [])
 
-    def add(self, method: str, seed: int, outcomes_by_task: dict[str, list[dict[str, bool]]]) -> None:
+    def add(
+        self, method: str, seed: int, outcomes_by_task: dict[str, list[dict[str, bool]]], provenance: dict[str, Any] | None = None
+    ) -> None:
+        """`provenance`: how the cell's models were trained (provenance.training_summary per step)."""
         method_raw = self.data["raw"].setdefault(method, {"_seeds": []})
         for task, outcomes in outcomes_by_task.items():
             method_raw.setdefault(task, {})[str(seed)] = outcomes
         if str(seed) not in method_raw["_seeds"]:
             method_raw["_seeds"].append(str(seed))
+        if provenance is not None:
+            self.set_provenance(method, seed, provenance)
+
+    def provenance(self, method: str, seed: int) -> dict[str, Any] | None:
+        return self.data["raw"].get(method, {}).get("_provenance", {}).get(str(seed))
+
+    def set_provenance(self, method: str, seed: int, provenance: dict[str, Any]) -> None:
+        self.data["raw"][method].setdefault("_provenance", {})[str(seed)] = provenance
+
+    def drop(self, method: str, seed: int) -> dict[str, Any]:
+        """Remove one cell (its outcomes and provenance) and return it, e.g. when its models are retrained."""
+        raw = self.data["raw"].get(method, {})
+        dropped = {key: values.pop(str(seed)) for key, values in raw.items() if isinstance(values, dict) and str(seed) in values}
+        if str(seed) in raw.get("_seeds", []):
+            raw["_seeds"].remove(str(seed))
+        if method in self.data["raw"] and not raw.get("_seeds"):
+            del self.data["raw"][method]
+        return dropped
 
     def summaries(self) -> dict[str, dict[str, dict[str, Any]]]:
         return {
-            method: {task: summarize_cell(per_seed) for task, per_seed in raw.items() if task != "_seeds"}
+            method: {task: summarize_cell(per_seed) for task, per_seed in raw.items() if not task.startswith("_")}
             for method, raw in self.data["raw"].items()
         }
+
+    def provenances(self) -> dict[str, dict[str, dict[str, Any]]]:
+        return {method: raw.get("_provenance", {}) for method, raw in self.data["raw"].items()}
 
     def write(self, meta: dict[str, Any], expected_methods: tuple[str, ...] = ()) -> None:
         """`expected_methods`: the study's method keys; those without a finished cell are listed as
@@ -88,7 +112,8 @@ class StudyResults:
         tmp = self.path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.data, indent=2))
         tmp.replace(self.path)
-        self.path.with_suffix(".md").write_text(markdown_table(self.data["methods"], meta, self.data["pending_methods"]))
+        table = markdown_table(self.data["methods"], meta, self.data["pending_methods"])
+        self.path.with_suffix(".md").write_text(table + training_notes(self.provenances()))
         self._write_bar_chart()
 
     def _write_bar_chart(self) -> None:
@@ -137,3 +162,29 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
     if pending:
         lines += ["", f"Not run yet (no finished cell): {', '.join(pending)}."]
     return "\n".join(lines) + "\n"
+
+
+def describe_training(summary: dict[str, Any]) -> str:
+    """'3000 steps, batch 16, lr 0.0001 (x0.1 at 30%, 60% of the steps)' from a training summary."""
+    scheduler = summary.get("scheduler") or {}
+    schedule = ""
+    if scheduler.get("milestones"):
+        at = ", ".join(f"{100 * m:.0f}%" if isinstance(m, float) and m <= 1 else str(m) for m in scheduler["milestones"])
+        schedule = f" (x{scheduler.get('decay_factor')} at {at} of the steps)"
+    elif scheduler.get("type"):
+        schedule = f" ({scheduler['type']} schedule)"
+    return f"{summary['steps']} steps, batch {summary['batch_size']}, lr {summary['lr']}{schedule}, commit {summary['git_commit'][:10]}"
+
+
+def training_notes(provenances: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """The "how each cell was trained" list under the table."""
+    lines = []
+    for method, seeds in provenances.items():
+        for seed, steps in seeds.items():
+            parts = [f"{name} {describe_training(summary)}" for name, summary in steps.items() if isinstance(summary, dict)]
+            if "evaluates" in steps:
+                parts.append(f"evaluates {steps['evaluates']}'s models")
+            lines.append(f"- {method} seed {seed}: " + "; ".join(parts))
+    if not lines:
+        return ""
+    return "\nTrained with (from each checkpoint's train_config.json):\n\n" + "\n".join(lines) + "\n"

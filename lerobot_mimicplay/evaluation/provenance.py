@@ -1,0 +1,123 @@
+"""Does a finished study step still match the recipe it would run with today, and how was it made?
+
+A finished training is kept and reused by the runner. If its recipe in `configs/policy/` changed
+since (a new learning-rate schedule, more steps), reusing it would publish numbers under a recipe
+they were not produced with. So every finished training is compared, field by field, with its
+recipe: the checkpoint's own `train_config.json` (written by `lerobot-train`) says what it ran
+with. An evaluation is stale when the model it evaluated was retrained after it.
+
+The same files give each results cell its provenance: the steps, batch, learning rate and schedule
+it was trained with and the commit that ran it, stored beside its outcomes in kitchen.json.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+TRAINED_MODEL = Path("checkpoints") / "last" / "pretrained_model"
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"policy": {"lr": 1}} -> {"policy.lr": 1}: the dotted names `lerobot-train` takes on its command line."""
+    leaves: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            leaves.update(flatten(value, f"{name}."))
+        else:
+            leaves[name] = value
+    return leaves
+
+
+def command_option(command: list[str], name: str) -> str | None:
+    prefix = f"--{name}="
+    return next((arg[len(prefix):] for arg in command if arg.startswith(prefix)), None)
+
+
+def command_overrides(command: list[str]) -> set[str]:
+    """The dotted fields a command sets itself (`--dataset.root=...`): those are not the recipe's."""
+    return {arg[2:].split("=", 1)[0] for arg in command if arg.startswith("--") and "=" in arg}
+
+
+def same_value(recipe: Any, trained: Any) -> bool:
+    if isinstance(recipe, float) or isinstance(trained, float):
+        try:
+            return math.isclose(float(recipe), float(trained), rel_tol=1e-9, abs_tol=0.0)
+        except (TypeError, ValueError):
+            return False
+    if isinstance(recipe, (list, tuple)) and isinstance(trained, (list, tuple)):
+        return len(recipe) == len(trained) and all(same_value(a, b) for a, b in zip(recipe, trained, strict=True))
+    return recipe == trained
+
+
+def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
+    """The recipe fields whose value differs from what the finished training in `output_dir` ran
+    with, as 'name: trained -> recipe'. Empty when they agree, or when the training saved no config
+    to compare with (nothing to go on; the caller keeps it)."""
+    recipe_path = command_option(command, "config_path")
+    trained_path = output_dir / TRAINED_MODEL / "train_config.json"
+    if recipe_path is None or not trained_path.exists() or not Path(recipe_path).exists():
+        return []
+    recipe = flatten(json.loads(Path(recipe_path).read_text()))
+    trained = flatten(json.loads(trained_path.read_text()))
+    own = command_overrides(command)
+    missing = object()
+    drift = []
+    for name, wanted in sorted(recipe.items()):
+        if name in own:
+            continue
+        had = trained.get(name, missing)
+        if had is missing or not same_value(wanted, had):
+            drift.append(f"{name}: {'(absent)' if had is missing else json.dumps(had)} -> {json.dumps(wanted)}")
+    return drift
+
+
+def evaluated_model_marker(command: list[str]) -> Path | None:
+    """The done-marker of the training a `lerobot-eval --policy.path=RUN/checkpoints/last/pretrained_model` evaluates."""
+    policy = command_option(command, "policy.path")
+    if policy is None:
+        return None
+    path = Path(policy)
+    if path.parts[-3:] != TRAINED_MODEL.parts:
+        return None
+    return path.parents[2] / "STUDY_DONE"
+
+
+def evaluation_outdated(command: list[str], marker: Path) -> bool:
+    """A finished evaluation whose model was retrained (or removed) after it ran."""
+    model_marker = evaluated_model_marker(command)
+    if model_marker is None or not marker.exists():
+        return False
+    return not model_marker.exists() or model_marker.stat().st_mtime > marker.stat().st_mtime
+
+
+def marker_record(git_commit: str) -> str:
+    """What a done-marker holds: the commit that ran the step and when it finished."""
+    return json.dumps({"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}) + "\n"
+
+
+def read_marker(marker: Path) -> dict[str, Any]:
+    """A done-marker's record; markers written before they held one ("ok") give "unknown"."""
+    try:
+        record = json.loads(marker.read_text())
+    except (OSError, json.JSONDecodeError):
+        record = None
+    return record if isinstance(record, dict) else {"git_commit": "unknown", "finished": "unknown"}
+
+
+def training_summary(output_dir: Path, marker: Path) -> dict[str, Any]:
+    """The few settings a reader of the results needs to know a cell by, from its checkpoint."""
+    config = json.loads((output_dir / TRAINED_MODEL / "train_config.json").read_text())
+    scheduler = config.get("scheduler") or {}
+    return {
+        "policy": config["policy"]["type"],
+        "steps": config["steps"],
+        "batch_size": config["batch_size"],
+        "lr": (config.get("optimizer") or {}).get("lr", config["policy"].get("optimizer_lr")),
+        "scheduler": {k: v for k, v in scheduler.items() if v is not None},
+        **read_marker(marker),
+    }
