@@ -1,6 +1,6 @@
 """Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
 
-Prints five tables (all numbers measured in this run, on whatever the machine was doing then):
+Prints six tables (all numbers measured in this run, on whatever the machine was doing then):
 
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
@@ -16,6 +16,8 @@ Prints five tables (all numbers measured in this run, on whatever the machine wa
 4. Peak memory (max RSS of a fresh process) of a training step at batch 16, both stages.
 5. Training steps of both stages in float32 against bf16 autocast (`--policy.use_amp=true`),
    interleaved on the same batches.
+6. Stage-2 training steps with the wrist encoder trained through all 10 window frames (the paper)
+   against the last 2 (`wrist_grad_frames=2`, the cpu recipe), interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -361,14 +363,50 @@ def bench_loading(data: dict[str, Path], samples: int) -> dict:
 
 
 # ------------------------------------------------------------------------- 5. training precision
-def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
-    """Training steps of both stages in float32 and under bf16 autocast (what `--policy.use_amp=true`
-    gives on a CPU through accelerate), interleaved step by step on the same batches; the GMM heads
-    and the KL statistics stay float32 in both."""
+def _interleaved_training(policies: dict, root: Path, batch_size: int, steps: int, autocast: set[str]) -> dict:
+    """Training steps (forward, backward, AdamW) of every variant in turn on the same batches, the
+    ones named in `autocast` under bf16 autocast; the first round warms up and is not counted."""
     import contextlib
 
     from lerobot.policies.factory import make_pre_post_processors
 
+    first = next(iter(policies.values()))
+    dataset, loader = _loader(first, root, batch_size, 0)
+    pre, _ = make_pre_post_processors(first.config, dataset_stats=dataset.meta.stats)
+    optimizers = {k: torch.optim.AdamW(p.get_optim_params(), lr=1e-4) for k, p in policies.items()}
+    times: dict[str, list[float]] = {k: [] for k in policies}
+    losses: dict[str, list[float]] = {k: [] for k in policies}
+    iterator = iter(loader)
+    for step in range(steps + 1):
+        try:
+            raw = next(iterator)
+        except StopIteration:
+            iterator = iter(loader)
+            raw = next(iterator)
+        for name, policy in policies.items():
+            batch = pre(_to_float(dict(raw), dataset))
+            policy.train()
+            context = torch.autocast("cpu", dtype=torch.bfloat16) if name in autocast else contextlib.nullcontext()
+            start = time.perf_counter()
+            with context:
+                loss, _ = policy(batch)
+            optimizers[name].zero_grad()
+            loss.backward()
+            optimizers[name].step()
+            if step > 0:
+                times[name].append(time.perf_counter() - start)
+                losses[name].append(loss.item())
+    return {
+        name: {"median_step_s": statistics.median(t), "samples_per_s": batch_size / statistics.median(t),
+               "losses": losses[name]}
+        for name, t in times.items()
+    }
+
+
+def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Training steps of both stages in float32 and under bf16 autocast (what `--policy.use_amp=true`
+    gives on a CPU through accelerate), interleaved step by step on the same batches; the GMM heads
+    and the KL statistics stay float32 in both."""
     planner_folder = work / "planner_paper"
     if not planner_folder.exists():
         _paper_planner(data["human"], data["robot"], planner_folder)
@@ -382,39 +420,25 @@ def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: i
             else:
                 policies[precision] = _paper_controller(data["robot"], planner_folder, data["prompts"])
         root = data["human"] if stage == "planner" else data["robot"]
-        dataset, loader = _loader(policies["float32"], root, batch_size, 0)
-        pre, _ = make_pre_post_processors(policies["float32"].config, dataset_stats=dataset.meta.stats)
-        optimizers = {k: torch.optim.AdamW(p.get_optim_params(), lr=1e-4) for k, p in policies.items()}
-        times: dict[str, list[float]] = {k: [] for k in policies}
-        losses: dict[str, list[float]] = {k: [] for k in policies}
-        iterator = iter(loader)
-        for step in range(steps + 1):  # the first round warms up (caches, allocator), not counted
-            try:
-                raw = next(iterator)
-            except StopIteration:
-                iterator = iter(loader)
-                raw = next(iterator)
-            for precision, policy in policies.items():
-                batch = pre(_to_float(dict(raw), dataset))
-                policy.train()
-                context = (torch.autocast("cpu", dtype=torch.bfloat16) if precision != "float32"
-                           else contextlib.nullcontext())
-                start = time.perf_counter()
-                with context:
-                    loss, _ = policy(batch)
-                optimizers[precision].zero_grad()
-                loss.backward()
-                optimizers[precision].step()
-                if step > 0:
-                    times[precision].append(time.perf_counter() - start)
-                    losses[precision].append(loss.item())
-        out[stage] = {
-            precision: {"median_step_s": statistics.median(t), "samples_per_s": batch_size / statistics.median(t),
-                        "losses": losses[precision]}
-            for precision, t in times.items()
-        }
+        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast={"bf16 autocast"})
         out[stage]["speedup_bf16_vs_float32"] = (out[stage]["float32"]["median_step_s"]
                                                  / out[stage]["bf16 autocast"]["median_step_s"])
+    return out
+
+
+def bench_wrist_grad(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Stage-2 training steps with the wrist encoder trained through every window frame (the paper)
+    against the last 2 only (`wrist_grad_frames=2`, the cpu recipe), both under bf16 autocast as
+    the cpu recipe trains, interleaved on the same batches."""
+    planner_folder = work / "planner_paper"
+    if not planner_folder.exists():
+        _paper_planner(data["human"], data["robot"], planner_folder)
+    policies = {}
+    for name, grad_frames in (("all 10 frames", None), ("last 2 frames", 2)):
+        torch.manual_seed(0)
+        policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"], wrist_grad_frames=grad_frames)
+    out = _interleaved_training(policies, data["robot"], batch_size, steps, autocast=set(policies))
+    out["speedup_last2_vs_all"] = out["all 10 frames"]["median_step_s"] / out["last 2 frames"]["median_step_s"]
     return out
 
 
@@ -478,7 +502,7 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision"], action="append")
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -489,7 +513,7 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory", "precision"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -507,6 +531,8 @@ def main() -> None:
             results["memory"] = bench_memory(data, work)
         if "precision" in parts:
             results["precision"] = bench_precision(data, work, args.train_steps, args.batch_size)
+        if "wrist_grad" in parts:
+            results["wrist_grad"] = bench_wrist_grad(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -544,6 +570,13 @@ def _print_tables(r: dict) -> None:
               + ", ".join(f"{k} {v:.1e}" for k, v in lat["max_action_diff_vs_fused_float32"].items()))
     if "precision" in r:
         _print_precision(r["precision"])
+    if "wrist_grad" in r:
+        w = r["wrist_grad"]
+        print("stage-2 training step under bf16 autocast, wrist encoder trained through all 10 frames vs the last 2 "
+              "(wrist_grad_frames=2), batch 16, paper size, interleaved")
+        for name in ("all 10 frames", "last 2 frames"):
+            print(f"  {name:14s} {w[name]['median_step_s']:.2f} s/step ({w[name]['samples_per_s']:.2f} samples/s)")
+        print(f"  speed-up {w['speedup_last2_vs_all']:.2f}x")
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

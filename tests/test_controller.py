@@ -269,3 +269,24 @@ def test_a_few_steps_reduce_the_action_loss(controller, robot_demos_root):
         optimizer.step()
         losses.append(loss.item())
     assert losses[-1] < losses[0] - 1.0
+
+
+@pytest.mark.parametrize("grad_frames", [None, 2])
+def test_wrist_encoder_learns_through_the_last_frames_only_when_asked(robot_demos_root, planner_checkpoint, grad_frames):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), wrist_grad_frames=grad_frames)
+    batch = training_batch(policy, robot_demos_root, batch_size=3)
+    wrist = batch["observation.images.wrist"].clone().requires_grad_(True)
+    loss, _ = policy({**batch, "observation.images.wrist": wrist})
+    loss.backward()
+    per_frame = wrist.grad.abs().flatten(2).sum(-1)  # (B, T)
+    t = TINY_CONTROLLER["context_length"]
+    trained = t if grad_frames is None else grad_frames
+    assert (per_frame[:, t - trained :] > 0).all()
+    assert (per_frame[:, : t - trained] == 0).all()
+    assert policy.wrist_encoder.project.weight.grad.abs().sum() > 0
+
+
+def test_wrist_grad_frames_must_fit_the_window():
+    with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
+        MimicPlayConfig(context_length=4, wrist_grad_frames=5)

@@ -156,6 +156,12 @@ def test_recipes_parse_as_lerobot_train_configs():
     paper = parsed["controller_paper"].policy
     assert (paper.n_layer, paper.n_head, paper.n_embd, paper.context_length, paper.dropout) == (4, 4, 656, 10, 0.1)
     assert parsed["controller_paper"].batch_size == 16
+    # The paper's schedule is theirs; the cpu recipes (1.2 epochs) decay once, late, and train the
+    # wrist encoder through the last 2 window frames (docs/policies.md, "Stage 2").
+    assert (paper.scheduler_milestones, paper.wrist_grad_frames) == ([0.3, 0.6], None)
+    for stem in ("controller_cpu", "gcbc_cpu"):
+        cpu = parsed[stem].policy
+        assert (cpu.scheduler_milestones, cpu.wrist_grad_frames, cpu.context_length) == ([0.9], 2, 10), stem
 
 
 def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):

@@ -113,6 +113,11 @@ class MimicPlayConfig(PreTrainedConfig):
 
     # GPT over the last `context_length` steps.
     context_length: int = 10
+    # Train the wrist encoder through the last `wrist_grad_frames` frames of each window only; the
+    # earlier ones are encoded without gradient (still in train mode). The encoder's backward pass
+    # is most of a training step on a CPU, so 2 of 10 makes a step about twice as fast. null: all
+    # frames (the paper). Every window position is still supervised (docs/policies.md).
+    wrist_grad_frames: int | None = None
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656
@@ -193,6 +198,11 @@ class MimicPlayConfig(PreTrainedConfig):
             )
         if self.context_length < 1:
             raise ValueError(f"context_length must be >= 1, got {self.context_length}.")
+        if self.wrist_grad_frames is not None and not 1 <= self.wrist_grad_frames <= self.context_length:
+            raise ValueError(
+                f"wrist_grad_frames must be between 1 and context_length ({self.context_length}), or null for "
+                f"all frames; got {self.wrist_grad_frames}."
+            )
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
         if not self.head_hidden_dims:

@@ -306,7 +306,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
-        wrist_features = self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t))
+        wrist_features = self._wrist_window_features(wrist)
         hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning))
         params = self.action_head(self.head(hidden))
         nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
@@ -316,6 +316,19 @@ class MimicPlayPolicy(PreTrainedPolicy):
         loss = (nll * keep).sum() / keep.sum().clamp(min=1)
         info = {"action_nll": loss.item(), "planner_frames_encoded": float(encoded)}
         return (per_sample if reduction == "none" else loss), info
+
+    def _wrist_window_features(self, wrist: Tensor) -> Tensor:
+        """Wrist features (B, T, F) of a window; with `wrist_grad_frames` = k only the last k frames
+        carry gradient. Two encoder calls then normalise their BatchNorm batches separately (the
+        no-gradient frames in train mode too), as ghost batches would."""
+        b, t = wrist.shape[:2]
+        k = self.config.wrist_grad_frames
+        if k is None or k >= t or not torch.is_grad_enabled():
+            return self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t))
+        with torch.no_grad():
+            early = self.wrist_encoder(wrist[:, : t - k].flatten(0, 1)).unflatten(0, (b, t - k))
+        late = self.wrist_encoder(wrist[:, t - k :].flatten(0, 1)).unflatten(0, (b, k))
+        return torch.cat([early, late], dim=1)
 
     def _window_features(
         self, batch: dict[str, Any], frames: DatasetFrames, window: Tensor, goal_index: Tensor
