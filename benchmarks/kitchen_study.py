@@ -73,14 +73,19 @@ def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
     return None, []
 
 
-def set_aside(steps: list[study.Step], work_dir: Path) -> Path:
-    """Move the steps' outputs to WORK_DIR/stale/TIME/, keeping their place in the work dir."""
+def set_aside(steps: list[study.Step], work_dir: Path, log_dir: Path | None = None) -> Path:
+    """Move the steps' outputs to WORK_DIR/stale/TIME/, keeping their place in the work dir, and
+    their logs (from `log_dir`) to WORK_DIR/stale/TIME/logs/, so a redone step starts a new log."""
     target = work_dir / "stale" / time.strftime("%Y%m%d-%H%M%S")
     for step in steps:
+        moves = []
         if step.output_dir is not None and step.output_dir.exists():
-            destination = target / step.output_dir.relative_to(work_dir)
+            moves.append((step.output_dir, target / step.output_dir.relative_to(work_dir)))
+        if log_dir is not None and study.step_log(step, log_dir).exists():
+            moves.append((study.step_log(step, log_dir), target / "logs" / study.step_log(step, log_dir).name))
+        for source, destination in moves:
             destination.parent.mkdir(parents=True, exist_ok=True)
-            shutil.move(str(step.output_dir), str(destination))
+            shutil.move(str(source), str(destination))
     return target
 
 
@@ -152,7 +157,7 @@ def main(argv: list[str] | None = None) -> None:
                 )
             print(report, file=sys.stderr)
             if not args.dry_run:
-                target = set_aside(steps[stale:], settings.work_dir)
+                target = set_aside(steps[stale:], settings.work_dir, log_dir)
                 # Its published outcomes go with it; kitchen.json is rewritten when the redone cell finishes.
                 dropped = {"method": method.key, "seed": seed, **results.drop(method.key, seed)}
                 target.mkdir(parents=True, exist_ok=True)

@@ -212,8 +212,14 @@ def test_a_cell_trained_with_an_old_recipe_is_found_and_set_aside_whole(tmp_path
     index, reasons = runner.first_stale_step(steps)
     assert index == 1 and reasons[1] == f"steps: {old['steps']} -> {recipe['controller_cpu']['steps']}"
 
-    target = runner.set_aside(steps[index:], tmp_path)
-    assert planner.marker.exists()  # the planner still matches its recipe: kept
+    log_dir = tmp_path / "logs"
+    log_dir.mkdir()
+    for step in (planner, controller):
+        study.step_log(step, log_dir).write_text(f"{step.name} log\n")
+    target = runner.set_aside(steps[index:], tmp_path, log_dir)
+    assert planner.marker.exists() and study.step_log(planner, log_dir).exists()  # still matches its recipe: kept
+    assert (target / "logs" / study.step_log(controller, log_dir).name).read_text() == "controller log\n"
+    assert not study.step_log(controller, log_dir).exists()  # the redone training starts a new log
     assert not controller.output_dir.exists() and not evaluations[0].output_dir.exists()
     kept = target / controller.output_dir.relative_to(tmp_path) / provenance.TRAINED_MODEL / "train_config.json"
     assert json.loads(kept.read_text()) == old  # moved, not deleted
