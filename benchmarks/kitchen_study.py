@@ -28,9 +28,10 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_mimicplay.evaluation import provenance, study
-from lerobot_mimicplay.evaluation.results import StudyResults, git_commit, machine_description
+from lerobot_mimicplay.evaluation.results import StudyResults, git_commit, machine_description, readme_block, sync_readme
 
 REPO = Path(__file__).resolve().parents[1]
+RESULTS = REPO / "benchmarks" / "results" / "kitchen.json"
 
 
 def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown") -> None:
@@ -107,7 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", default="0", help="training seeds, comma list")
     parser.add_argument("--recipe", default="cpu", choices=("cpu", "paper"))
     parser.add_argument("--work-dir", type=Path, default=REPO / "outputs" / "study")
-    parser.add_argument("--results", type=Path, default=REPO / "benchmarks" / "results" / "kitchen.json")
+    parser.add_argument("--results", type=Path, default=RESULTS,
+                        help="results file; the default one also rewrites the README's results table")
     parser.add_argument("--demos-per-task", type=int, default=20)
     parser.add_argument("--human-play-minutes", type=float, default=10.0)
     parser.add_argument("--eval-episodes", type=int, default=20)
@@ -144,6 +146,14 @@ def main(argv: list[str] | None = None) -> None:
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
     }
+    readme = REPO / "README.md" if args.results.resolve() == RESULTS.resolve() else None
+
+    def publish() -> None:
+        """kitchen.json, .md, .png, and the README's table from them (for the default results file)."""
+        results.write(meta, tuple(study.METHODS))
+        if readme is not None:
+            sync_readme(readme, results.table())
+
     cells = [(m, s) for m in methods for s in seeds]
     for method, seed in tqdm(cells, desc="cells", disable=args.dry_run):
         steps = study.cell_steps(settings, method, seed)
@@ -166,15 +176,17 @@ def main(argv: list[str] | None = None) -> None:
         elif results.has(method.key, seed):
             if results.provenance(method.key, seed) is None and not args.dry_run:  # a cell from before provenance
                 results.set_provenance(method.key, seed, cell_provenance(method, steps))
-                results.write(meta, tuple(study.METHODS))
+                publish()
             continue
         for step in steps:
             run(step, log_dir, args.dry_run, commit)
         if args.dry_run:
             continue
         results.add(method.key, seed, study.cell_outcomes(steps), cell_provenance(method, steps))
-        results.write(meta, tuple(study.METHODS))
+        publish()
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
+    if readme is not None and results.data["raw"] and readme_block(readme.read_text()) != results.table():
+        sync_readme(readme, results.table())  # e.g. cells written by a runner from before the README block
 
 
 if __name__ == "__main__":

@@ -61,3 +61,30 @@ def test_cells_carry_how_they_were_trained_and_can_be_dropped(tmp_path):
     assert resumed.summaries()["mimicplay"]["task_1"]["n_seeds"] == 1
     resumed.drop("mimicplay", 1)
     assert "mimicplay" not in resumed.summaries()
+
+
+def test_readme_block_is_rewritten_in_place_and_missing_markers_are_named(tmp_path):
+    from lerobot_mimicplay.evaluation.results import README_BLOCK_END, README_BLOCK_START, readme_block, sync_readme
+
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# Title\n\nintro\n{README_BLOCK_START}\nold table\n{README_BLOCK_END}\n\nafter\n")
+    sync_readme(readme, "| new | table |\n")
+    assert readme.read_text() == f"# Title\n\nintro\n{README_BLOCK_START}\n| new | table |\n{README_BLOCK_END}\n\nafter\n"
+    assert readme_block(readme.read_text()) == "| new | table |\n"
+    readme.write_text("# Title\n")
+    with pytest.raises(ValueError, match="no results block"):
+        sync_readme(readme, "x\n")
+
+
+def test_the_readme_shows_what_the_committed_results_file_says():
+    """The README's results block is the table of benchmarks/results/kitchen.json (issue 6), or says
+    there is none while no cell has finished."""
+    from pathlib import Path
+
+    from lerobot_mimicplay.evaluation.results import NO_RESULTS, readme_block
+
+    repo = Path(__file__).resolve().parents[1]
+    block = readme_block((repo / "README.md").read_text())
+    results_file = repo / "benchmarks" / "results" / "kitchen.json"
+    expected = StudyResults(results_file).table() if results_file.exists() else NO_RESULTS
+    assert block == expected, "README out of date: rerun `python benchmarks/kitchen_study.py` with the same --methods/--seeds"

@@ -99,6 +99,13 @@ class StudyResults:
             for method, raw in self.data["raw"].items()
         }
 
+    def table(self) -> str:
+        """The results table with its notes (pending methods, how each cell was trained): kitchen.md
+        below its title, and the README's results block."""
+        return markdown_table(self.data["methods"], self.data["meta"], self.data["pending_methods"]) + training_notes(
+            self.provenances()
+        )
+
     def provenances(self) -> dict[str, dict[str, dict[str, Any]]]:
         return {method: raw.get("_provenance", {}) for method, raw in self.data["raw"].items()}
 
@@ -112,8 +119,7 @@ class StudyResults:
         tmp = self.path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.data, indent=2))
         tmp.replace(self.path)
-        table = markdown_table(self.data["methods"], meta, self.data["pending_methods"])
-        self.path.with_suffix(".md").write_text(table + training_notes(self.provenances()))
+        self.path.with_suffix(".md").write_text("# Kitchen study results\n\n" + self.table())
         self._write_bar_chart()
 
     def _write_bar_chart(self) -> None:
@@ -149,8 +155,6 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
             ]
         rows.append(f"| {method} | " + " | ".join(parts) + " |")
     lines = [
-        "# Kitchen study results",
-        "",
         f"Recipe: {meta.get('recipe')} · commit: {meta.get('git_commit')} · machine: {meta.get('machine')}",
         "",
         "Mean ± std over training seeds; n = evaluation episodes pooled over seeds. 95% Wilson intervals in kitchen.json.",
@@ -188,3 +192,27 @@ def training_notes(provenances: dict[str, dict[str, dict[str, Any]]]) -> str:
     if not lines:
         return ""
     return "\nTrained with (from each checkpoint's train_config.json):\n\n" + "\n".join(lines) + "\n"
+
+
+README_BLOCK_START = "<!-- kitchen-results:start (written by benchmarks/kitchen_study.py from benchmarks/results/kitchen.json) -->"
+README_BLOCK_END = "<!-- kitchen-results:end -->"
+NO_RESULTS = "No cell has finished yet: `benchmarks/results/kitchen.json` is written when a cell has evaluated all six tasks.\n"
+
+
+def readme_block(readme_text: str) -> str:
+    """What stands between the README's results markers."""
+    if README_BLOCK_START not in readme_text or README_BLOCK_END not in readme_text:
+        raise ValueError(
+            f"The README has no results block: put the lines '{README_BLOCK_START}' and '{README_BLOCK_END}' "
+            "where the kitchen study's table should go."
+        )
+    return readme_text.split(README_BLOCK_START, 1)[1].split(README_BLOCK_END, 1)[0].strip("\n") + "\n"
+
+
+def sync_readme(readme: Path, table: str) -> None:
+    """Put `table` between the README's results markers, so the README shows what kitchen.json says."""
+    text = readme.read_text()
+    readme_block(text)  # names the missing markers
+    before, rest = text.split(README_BLOCK_START, 1)
+    after = rest.split(README_BLOCK_END, 1)[1]
+    readme.write_text(f"{before}{README_BLOCK_START}\n{table}{README_BLOCK_END}{after}")
