@@ -63,13 +63,13 @@ def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
     """The first finished step of a cell that no longer holds, and why: a training whose recipe
     changed, or an evaluation of a model retrained after it. Everything after it depends on it."""
     for index, step in enumerate(steps):
-        if not step.marker.exists() or step.output_dir is None:
+        if step.output_dir is None:
             continue
-        if step.resumable:
+        if step.resumable:  # finished, or interrupted with a checkpoint that a resume would continue
             drift = provenance.recipe_drift(step.command, step.output_dir)
             if drift:
                 return index, [f"{step.output_dir} was trained with another recipe (trained -> recipe now):", *drift]
-        elif provenance.evaluation_outdated(step.command, step.marker):
+        elif step.marker.exists() and provenance.evaluation_outdated(step.command, step.marker):
             return index, [f"{step.output_dir} evaluated a model that was retrained (or removed) after it"]
     return None, []
 
@@ -88,6 +88,21 @@ def set_aside(steps: list[study.Step], work_dir: Path, log_dir: Path | None = No
             destination.parent.mkdir(parents=True, exist_ok=True)
             shutil.move(str(source), str(destination))
     return target
+
+
+def evaluated_cell_problem(method: study.Method, seed: int, settings: study.StudySettings) -> str | None:
+    """For a method that evaluates another's models (the human-prompt variant): why it cannot run
+    yet, if it cannot, since its own steps include no training to check."""
+    if method.evaluates is None:
+        return None
+    source = study.METHODS[method.evaluates]
+    trainings = [step for step in study.cell_steps(settings, source, seed) if step.resumable]
+    stale, reasons = first_stale_step(trainings)
+    if stale is not None or not all(step.marker.exists() for step in trainings):
+        why = "\n  ".join(reasons) if reasons else "its trainings have not finished"
+        return (f"{method.key} seed {seed} evaluates {source.key}'s models, which are not ready:\n  {why}\n"
+                f"Run `--methods {source.key} --seeds {seed}` first (with --retrain-stale if they are out of date).")
+    return None
 
 
 def cell_provenance(method: study.Method, steps: list[study.Step]) -> dict:
@@ -154,24 +169,39 @@ def main(argv: list[str] | None = None) -> None:
         if readme is not None:
             sync_readme(readme, results.table())
 
-    cells = [(m, s) for m in methods for s in seeds]
+    # A method that evaluates another's models comes after it.
+    ordered = sorted(methods, key=lambda m: m.evaluates is not None)
+    cells = [(m, s) for m in ordered for s in seeds]
     for method, seed in tqdm(cells, desc="cells", disable=args.dry_run):
         steps = study.cell_steps(settings, method, seed)
+        problem = evaluated_cell_problem(method, seed, settings)
+        if problem is not None and not args.dry_run:
+            raise SystemExit(problem)
         stale, reasons = first_stale_step(steps)
+        if stale is None and results.has(method.key, seed) and not all(step.marker.exists() for step in steps):
+            # Published, yet not all its steps are done here (a redo that stopped, another work dir):
+            # the published outcomes are not of these steps, so unpublish them and run the steps.
+            print(f"{method.key} seed {seed}: in {args.results} but unfinished in {settings.work_dir}; redoing it",
+                  file=sys.stderr)
+            if not args.dry_run:
+                results.drop(method.key, seed)
+                publish()
         if stale is not None:
             report = f"{method.key} seed {seed} is out of date:\n  " + "\n  ".join(reasons)
             if not (args.retrain_stale or args.dry_run):
                 raise SystemExit(
                     f"{report}\nRerun with --retrain-stale to move it and the rest of its cell to "
-                    f"{settings.work_dir / 'stale'} (nothing is deleted) and redo them, or use a new --work-dir."
+                    f"{settings.work_dir / 'stale'} (nothing is deleted) and redo them, or use a new --work-dir "
+                    "and a new --results."
                 )
             print(report, file=sys.stderr)
             if not args.dry_run:
                 target = set_aside(steps[stale:], settings.work_dir, log_dir)
-                # Its published outcomes go with it; kitchen.json is rewritten when the redone cell finishes.
                 dropped = {"method": method.key, "seed": seed, **results.drop(method.key, seed)}
                 target.mkdir(parents=True, exist_ok=True)
-                (target / "results_cell.json").write_text(json.dumps(dropped, indent=2))
+                (target / f"results_{method.key}_seed_{seed}.json").write_text(json.dumps(dropped, indent=2))
+                if dropped.keys() - {"method", "seed"}:
+                    publish()  # its outcomes are no longer this recipe's: unpublish them now, not hours later
                 print(f"set aside in {target}", file=sys.stderr)
         elif results.has(method.key, seed):
             if results.provenance(method.key, seed) is None and not args.dry_run:  # a cell from before provenance
@@ -185,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
         results.add(method.key, seed, study.cell_outcomes(steps), cell_provenance(method, steps))
         publish()
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
-    if readme is not None and results.data["raw"] and readme_block(readme.read_text()) != results.table():
+    if not args.dry_run and readme is not None and results.data["raw"] and readme_block(readme.read_text()) != results.table():
         sync_readme(readme, results.table())  # e.g. cells written by a runner from before the README block
 
 

@@ -260,10 +260,7 @@ def test_training_provenance_reads_the_checkpoint_and_marker(tmp_path):
 def test_the_runner_stops_on_a_stale_cell_and_names_the_fix(tmp_path):
     runner = load_runner()
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
-    for name in ("robot_demos", "human_play", "prompts"):  # finished datasets: nothing to generate
-        (settings.data(name) / "meta").mkdir(parents=True)
-        (settings.data(name) / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 30, "total_episodes": 2}))
-        (settings.data(name) / "STUDY_DONE").write_text("ok\n")
+    fake_datasets(settings)
     planner, controller, *_ = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
     finish_training(planner, json.loads((settings.configs_dir / "planner_cpu.json").read_text()))
     old = json.loads((settings.configs_dir / "controller_cpu.json").read_text())
@@ -272,3 +269,99 @@ def test_the_runner_stops_on_a_stale_cell_and_names_the_fix(tmp_path):
     with pytest.raises(SystemExit, match="(?s)controller was trained with another recipe.*batch_size.*--retrain-stale"):
         runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json")])
     assert controller.marker.exists()  # nothing was moved or redone without the flag
+
+
+def test_an_interrupted_training_under_an_old_recipe_is_not_resumed_silently(tmp_path):
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    planner = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)[0]
+    old = json.loads((settings.configs_dir / "planner_cpu.json").read_text())
+    old["policy"]["optimizer_lr"] = 3e-4
+    finish_training(planner, old)
+    planner.marker.unlink()  # stopped after a checkpoint: a rerun would resume it
+    index, reasons = runner.first_stale_step([planner])
+    assert index == 0 and reasons[1] == "policy.optimizer_lr: 0.0003 -> 0.0001"
+
+
+def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps({"policy": {"device": "cuda", "use_amp": True, "wrist_grad_frames": None, "flag": True}}))
+    out = tmp_path / "run"
+    config = out / provenance.TRAINED_MODEL / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text(json.dumps({"policy": {"device": "cpu", "use_amp": False, "flag": True}}))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == []
+    config.write_text(json.dumps({"policy": {"device": "cpu", "use_amp": False, "flag": 1}}))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["policy.flag: 1 -> true"]
+
+
+def test_the_human_prompt_cell_waits_for_the_models_it_evaluates(tmp_path):
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    human = study.METHODS["mimicplay_human_prompt"]
+    problem = runner.evaluated_cell_problem(human, 0, settings)
+    assert "Run `--methods mimicplay --seeds 0` first" in problem and "not finished" in problem
+    planner, controller = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)[:2]
+    finish_training(planner, json.loads((settings.configs_dir / "planner_cpu.json").read_text()))
+    finish_training(controller, json.loads((settings.configs_dir / "controller_cpu.json").read_text()))
+    assert runner.evaluated_cell_problem(human, 0, settings) is None
+    assert runner.evaluated_cell_problem(study.METHODS["mimicplay"], 0, settings) is None
+
+
+def test_a_training_whose_checkpoints_were_deleted_still_gets_a_provenance_line(tmp_path):
+    from lerobot_mimicplay.evaluation.results import describe_training
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "STUDY_DONE").write_text(provenance.marker_record("abc123"))
+    summary = provenance.training_summary(out, out / "STUDY_DONE")
+    assert summary["train_config"].startswith("missing") and describe_training(summary).endswith("commit abc123")
+
+
+def fake_datasets(settings: study.StudySettings) -> None:
+    for name in ("robot_demos", "human_play", "prompts"):  # finished datasets: nothing to generate
+        (settings.data(name) / "meta").mkdir(parents=True)
+        (settings.data(name) / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 30, "total_episodes": 2}))
+        (settings.data(name) / "STUDY_DONE").write_text("ok\n")
+
+
+def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone_one(tmp_path, monkeypatch):
+    from lerobot_mimicplay.evaluation.results import StudyResults, episode_outcome
+
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    fake_datasets(settings)
+    steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
+    recipes = [json.loads((settings.configs_dir / f"{n}.json").read_text()) for n in ("planner_cpu", "controller_cpu")]
+    old_controller = {**recipes[1], "steps": 10}
+    finish_training(steps[0], recipes[0])
+    finish_training(steps[1], old_controller)
+    results_path = tmp_path / "kitchen.json"
+    old_results = StudyResults(results_path)
+    old_results.add("mimicplay", 0, {"task_1": [episode_outcome(0, 4)]})
+    old_results.write({"recipe": "cpu"})
+
+    published_when_redoing = []
+
+    def fake_run(step, log_dir, dry_run, commit="unknown"):
+        if step.marker.exists():
+            return
+        published_when_redoing.append(StudyResults(results_path).has("mimicplay", 0))
+        if step.resumable:
+            finish_training(step, recipes[1])
+        else:
+            step.episode_log.mkdir(parents=True)
+            task = step.name.split()[-1]
+            (step.episode_log / "env_0.jsonl").write_text(json.dumps({"task": task, "num_completed_subgoals": 4, "num_subgoals": 4}) + "\n")
+            step.marker.write_text(provenance.marker_record(commit))
+
+    monkeypatch.setattr(runner, "run", fake_run)
+    runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(results_path),
+                 "--retrain-stale"])
+    assert published_when_redoing and not any(published_when_redoing)  # unpublished before the redo began
+    (stale,) = (tmp_path / "stale").iterdir()
+    assert json.loads((stale / "results_mimicplay_seed_0.json").read_text())["task_1"] == [episode_outcome(0, 4)]
+    assert json.loads((stale / "runs" / "mimicplay" / "seed_0" / "controller" / provenance.TRAINED_MODEL / "train_config.json").read_text()) == old_controller
+    redone = StudyResults(results_path)
+    assert redone.summaries()["mimicplay"]["task_1"]["long_horizon_success"] == 1.0
+    assert redone.provenance("mimicplay", 0)["controller"]["steps"] == recipes[1]["steps"]

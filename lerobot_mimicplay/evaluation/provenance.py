@@ -43,7 +43,14 @@ def command_overrides(command: list[str]) -> set[str]:
     return {arg[2:].split("=", 1)[0] for arg in command if arg.startswith("--") and "=" in arg}
 
 
+# Settings of the machine, not of the recipe: LeRobot moves `device` off "cuda" where there is none
+# (and turns `use_amp` off on mps), so a GPU recipe run on a CPU must not look changed.
+MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp"})
+
+
 def same_value(recipe: Any, trained: Any) -> bool:
+    if isinstance(recipe, bool) or isinstance(trained, bool):
+        return type(recipe) is type(trained) and recipe == trained
     if isinstance(recipe, float) or isinstance(trained, float):
         try:
             return math.isclose(float(recipe), float(trained), rel_tol=1e-9, abs_tol=0.0)
@@ -55,9 +62,11 @@ def same_value(recipe: Any, trained: Any) -> bool:
 
 
 def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
-    """The recipe fields whose value differs from what the finished training in `output_dir` ran
-    with, as 'name: trained -> recipe'. Empty when they agree, or when the training saved no config
-    to compare with (nothing to go on; the caller keeps it)."""
+    """The recipe fields whose value differs from what the training in `output_dir` ran with, as
+    'name: trained -> recipe'. Empty when they agree, or when the training saved no config to
+    compare with (nothing to go on; the caller keeps it). Not seen: a field deleted from the recipe
+    (the training then ran with a value the recipe no longer states; compare defaults by hand), and
+    the values the runner sets on the command line (data paths, planner path)."""
     recipe_path = command_option(command, "config_path")
     trained_path = output_dir / TRAINED_MODEL / "train_config.json"
     if recipe_path is None or not trained_path.exists() or not Path(recipe_path).exists():
@@ -68,9 +77,11 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
     missing = object()
     drift = []
     for name, wanted in sorted(recipe.items()):
-        if name in own:
+        if name in own or name in MACHINE_FIELDS:
             continue
         had = trained.get(name, missing)
+        if had is missing and wanted is None:  # a field newer than the training, at its "unset" value
+            continue
         if had is missing or not same_value(wanted, had):
             drift.append(f"{name}: {'(absent)' if had is missing else json.dumps(had)} -> {json.dumps(wanted)}")
     return drift
@@ -111,7 +122,10 @@ def read_marker(marker: Path) -> dict[str, Any]:
 
 def training_summary(output_dir: Path, marker: Path) -> dict[str, Any]:
     """The few settings a reader of the results needs to know a cell by, from its checkpoint."""
-    config = json.loads((output_dir / TRAINED_MODEL / "train_config.json").read_text())
+    path = output_dir / TRAINED_MODEL / "train_config.json"
+    if not path.exists():  # e.g. checkpoints deleted to free disk: say so instead of failing the study
+        return {"train_config": f"missing ({path})", **read_marker(marker)}
+    config = json.loads(path.read_text())
     scheduler = config.get("scheduler") or {}
     return {
         "policy": config["policy"]["type"],

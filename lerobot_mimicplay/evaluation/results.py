@@ -102,7 +102,8 @@ class StudyResults:
     def table(self) -> str:
         """The results table with its notes (pending methods, how each cell was trained): kitchen.md
         below its title, and the README's results block."""
-        return markdown_table(self.data["methods"], self.data["meta"], self.data["pending_methods"]) + training_notes(
+        methods = self.data.get("methods") or self.summaries()  # files from before `methods`/`pending_methods`
+        return markdown_table(methods, self.data.get("meta", {}), self.data.get("pending_methods", [])) + training_notes(
             self.provenances()
         )
 
@@ -170,6 +171,8 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
 
 def describe_training(summary: dict[str, Any]) -> str:
     """'3000 steps, batch 16, lr 0.0001 (x0.1 at 30%, 60% of the steps)' from a training summary."""
+    if "steps" not in summary:
+        return f"train_config {summary.get('train_config', 'missing')}, commit {summary.get('git_commit', 'unknown')[:10]}"
     scheduler = summary.get("scheduler") or {}
     schedule = ""
     if scheduler.get("milestones"):
@@ -201,10 +204,11 @@ NO_RESULTS = "No cell has finished yet: `benchmarks/results/kitchen.json` is wri
 
 def readme_block(readme_text: str) -> str:
     """What stands between the README's results markers."""
-    if README_BLOCK_START not in readme_text or README_BLOCK_END not in readme_text:
+    start = readme_text.find(README_BLOCK_START)
+    if start < 0 or readme_text.find(README_BLOCK_END, start) < 0:
         raise ValueError(
             f"The README has no results block: put the lines '{README_BLOCK_START}' and '{README_BLOCK_END}' "
-            "where the kitchen study's table should go."
+            "where the kitchen study's table should go, in that order."
         )
     return readme_text.split(README_BLOCK_START, 1)[1].split(README_BLOCK_END, 1)[0].strip("\n") + "\n"
 
