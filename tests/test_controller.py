@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -23,6 +24,8 @@ from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_ROBOT_STATE
 from lerobot_mimicplay.hub import LocalPathError
 from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig, StepDecaySchedulerConfig
 from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -290,3 +293,53 @@ def test_wrist_encoder_learns_through_the_last_frames_only_when_asked(robot_demo
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)
+
+
+def test_a_goal_index_in_the_batch_replaces_the_sampled_goal(robot_demos_root, planner_checkpoint):
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
+
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0)
+    policy.eval()
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=3)
+    index = batch["index"].reshape(-1)
+    near, far = index.clone(), torch.zeros_like(index)  # each window's own frame / the first frame of the data
+    with torch.no_grad():
+        first, _ = policy({**batch, GOAL_INDEX: near}, reduction="none")
+        again, _ = policy({**batch, GOAL_INDEX: near}, reduction="none")
+        other, _ = policy({**batch, GOAL_INDEX: far}, reduction="none")
+    assert torch.equal(first, again)  # no sampling left once the goals are given
+    assert not torch.allclose(first, other)
+    with pytest.raises(ValueError, match="one dataset frame index per window"):
+        policy({**batch, GOAL_INDEX: index + 10_000})
+
+
+def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_checkpoint, tmp_path):
+    import importlib.util
+
+    import numpy as np
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    spec = importlib.util.spec_from_file_location("controller_goal_use", REPO / "benchmarks" / "controller_goal_use.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    bounds = {0: (0, 10), 1: (10, 30), 2: (30, 40), 3: (40, 50)}
+    tasks = {0: "a", 1: "a", 2: "b", 3: "c"}
+    swapped = script.swapped_goals(np.array([0, 9, 20, 39, 45]), np.array([0, 0, 1, 2, 3]), bounds, tasks)
+    # The same fraction of the next episode of another task (episode 1 is task a too); the last wraps around.
+    assert swapped.tolist() == [30, 39, 35, 49, 5]
+
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))
+    folder = tmp_path / "pretrained_model"
+    policy.save_pretrained(folder)
+    stats = LeRobotDataset("local/robot_demos", root=robot_demos_root).meta.stats
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    loaded, loaded_pre = script.load_controller(folder)
+    result = script.goal_use(loaded, loaded_pre, robot_demos_root, windows=12, batch_size=4, seed=0)
+    assert result["windows"] == 12 and result["episodes"] >= 2
+    assert np.isfinite([result["nll_own_goal"], result["nll_other_task_goal"]]).all()
+    assert result["nll_gap"] == pytest.approx(result["nll_other_task_goal"] - result["nll_own_goal"])

@@ -48,6 +48,9 @@ from .prompting import PromptLibrary, PromptProgress, prompt_time_scale
 logger = logging.getLogger(__name__)
 
 ENCODE_CHUNK = 64  # frames per encoder call when encoding many frames without gradients
+# Optional batch entry: the goal frame (dataset index) of each window, instead of sampling one.
+# For diagnostics (benchmarks/controller_goal_use.py swaps goals between tasks); training samples.
+GOAL_INDEX = "mimicplay.goal_index"
 
 
 class MimicPlayPolicy(PreTrainedPolicy):
@@ -302,7 +305,15 @@ class MimicPlayPolicy(PreTrainedPolicy):
         index = batch["index"].reshape(-1).long().cpu()
         start, end = frames.episode_bounds(batch["episode_index"].reshape(-1))
         window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
-        goal_index = sample_goal_indices(index, end, cfg.goal_horizon_min, cfg.goal_horizon_max)
+        if GOAL_INDEX in batch:
+            goal_index = batch[GOAL_INDEX].reshape(-1).long().cpu()
+            if len(goal_index) != b or goal_index.min() < 0 or goal_index.max() >= frames.num_frames:
+                raise ValueError(
+                    f"batch['{GOAL_INDEX}'] must hold one dataset frame index per window ({b}) in [0, "
+                    f"{frames.num_frames}); got {goal_index.tolist()}."
+                )
+        else:
+            goal_index = sample_goal_indices(index, end, cfg.goal_horizon_min, cfg.goal_horizon_max)
 
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))

@@ -1,0 +1,114 @@
+"""Does a trained stage-2 controller use its latent plan? Action NLL with the right goal vs another task's.
+
+Stage 2 sees the task only through the plan the frozen planner makes from the goal frame. If its
+action NLL on held-out robot episodes is no worse when each window gets the goal of another task's
+episode (at the same fraction of that episode), it ignores the plan, and in closed loop it can
+only guess which task it is doing. Printed per dataset: the mean per-window action NLL with the own
+goal (H ~ U[goal_horizon_min, goal_horizon_max] ahead, as in training) and with the swapped goal,
+over windows spread evenly over every episode; evaluation mode (no dropout), the checkpoint's own
+pre-processor.
+
+    python benchmarks/controller_goal_use.py --policy RUN/controller/checkpoints/last/pretrained_model \
+        --dataset DATA/prompts/robot --dataset DATA/robot_demos
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def load_controller(folder: Path):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    from lerobot_mimicplay.hub import require_local_checkpoint
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+
+    folder = require_local_checkpoint(folder, "controller checkpoint")
+    policy = MimicPlayPolicy.from_pretrained(folder)
+    policy.eval()
+    pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(folder))
+    return policy, pre
+
+
+def swapped_goals(goal: np.ndarray, episode: np.ndarray, bounds: dict[int, tuple[int, int]], task: dict[int, str]) -> np.ndarray:
+    """Each goal moved to the next episode of another task (in index order, cyclically), at the same
+    fraction of that episode."""
+    order = sorted(bounds)
+    out = np.empty_like(goal)
+    for i, (g, e) in enumerate(zip(goal, episode, strict=True)):
+        start, end = bounds[e]
+        position = order.index(e)
+        other = next(order[(position + k) % len(order)] for k in range(1, len(order)) if task[order[(position + k) % len(order)]] != task[e])
+        other_start, other_end = bounds[other]
+        fraction = (g - start) / max(end - start - 1, 1)
+        out[i] = other_start + round(fraction * (other_end - other_start - 1))
+    return out
+
+
+def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int) -> dict:
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
+
+    cfg = policy.config
+    probe = LeRobotDataset("local/eval", root=dataset_root)
+    task = {e: probe.meta.episodes[e]["tasks"][0] for e in range(probe.meta.total_episodes)}
+    if len(set(task.values())) < 2:
+        raise ValueError(f"{dataset_root} has episodes of one task only: a goal swap needs at least two tasks.")
+    dataset = LeRobotDataset("local/eval", root=dataset_root, delta_timestamps=resolve_delta_timestamps(cfg, probe.meta))
+    policy.attach_dataset(dataset_root)
+    bounds = {e: (int(probe.meta.episodes[e]["dataset_from_index"]), int(probe.meta.episodes[e]["dataset_to_index"]))
+              for e in range(probe.meta.total_episodes)}
+    chosen = np.linspace(0, len(dataset) - 1, windows).round().astype(int)
+    rng = np.random.default_rng(seed)
+    nll = {"own goal": [], "other task's goal": []}
+    for start in range(0, len(chosen), batch_size):
+        items = [dataset[int(i)] for i in chosen[start : start + batch_size]]
+        batch = pre(torch.utils.data.default_collate(items))
+        index = batch["index"].reshape(-1).numpy()
+        episode = batch["episode_index"].reshape(-1).numpy()
+        end = np.asarray([bounds[int(e)][1] for e in episode])
+        goal = np.minimum(index + rng.integers(cfg.goal_horizon_min, cfg.goal_horizon_max + 1, len(index)), end - 1)
+        for name, goals in (("own goal", goal), ("other task's goal", swapped_goals(goal, episode, bounds, task))):
+            with torch.no_grad():
+                per_window, _ = policy({**batch, GOAL_INDEX: torch.from_numpy(goals)}, reduction="none")
+            nll[name] += per_window.tolist()
+    own, other = np.asarray(nll["own goal"]), np.asarray(nll["other task's goal"])
+    return {
+        "dataset": str(dataset_root), "windows": len(own), "episodes": len(bounds),
+        "nll_own_goal": float(own.mean()), "nll_other_task_goal": float(other.mean()),
+        "nll_gap": float(other.mean() - own.mean()),
+        "windows_worse_with_other_goal": float((other > own).mean()),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--policy", type=Path, required=True, help="a stage-2 pretrained_model folder")
+    parser.add_argument("--dataset", type=Path, action="append", required=True, help="robot episodes of several tasks")
+    parser.add_argument("--windows", type=int, default=240, help="windows per dataset, spread evenly")
+    parser.add_argument("--batch-size", type=int, default=16)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    torch.manual_seed(args.seed)
+    policy, pre = load_controller(args.policy)
+    results = {"policy": str(args.policy), "datasets": []}
+    for root in args.dataset:
+        r = goal_use(policy, pre, root, args.windows, args.batch_size, args.seed)
+        results["datasets"].append(r)
+        print(f"{root}: action NLL {r['nll_own_goal']:.2f} with the own goal, {r['nll_other_task_goal']:.2f} with "
+              f"another task's (gap {r['nll_gap']:+.2f}; {100 * r['windows_worse_with_other_goal']:.0f}% of "
+              f"{r['windows']} windows worse)")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
