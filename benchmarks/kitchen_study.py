@@ -82,8 +82,9 @@ def set_aside(steps: list[study.Step], work_dir: Path, log_dir: Path | None = No
         moves = []
         if step.output_dir is not None and step.output_dir.exists():
             moves.append((step.output_dir, target / step.output_dir.relative_to(work_dir)))
-        if log_dir is not None and study.step_log(step, log_dir).exists():
-            moves.append((study.step_log(step, log_dir), target / "logs" / study.step_log(step, log_dir).name))
+        log = study.step_log(step, log_dir) if log_dir is not None else None
+        if log is not None and log.exists():
+            moves.append((log, target / "logs" / log.name))
         for source, destination in moves:
             destination.parent.mkdir(parents=True, exist_ok=True)
             shutil.move(str(source), str(destination))
