@@ -23,6 +23,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from tqdm import tqdm
@@ -118,6 +119,50 @@ def cell_provenance(method: study.Method, steps: list[study.Step]) -> dict:
     return record
 
 
+def reconcile_cell(
+    method: study.Method, seed: int, steps: list[study.Step], results: StudyResults, publish: Callable[[], None],
+    work_dir: Path, log_dir: Path, retrain_stale: bool, dry_run: bool,
+) -> bool:
+    """Bring a cell's published outcomes in line with its steps in the work dir, before they run.
+
+    True when the cell is published and current: nothing to run. Otherwise its outcomes are not
+    (or no longer) published and its unfinished steps are to be run: a cell published but not
+    finished here (a redo that stopped, another work dir) is unpublished; a cell with a stale step
+    stops the runner, or with `retrain_stale` has that step and the rest set aside and unpublished.
+    """
+    stale, reasons = first_stale_step(steps)
+    if stale is None and results.has(method.key, seed) and not all(step.marker.exists() for step in steps):
+        # Published, yet not all its steps are done here: the published outcomes are not of these steps.
+        print(f"{method.key} seed {seed}: in {results.path} but unfinished in {work_dir}; redoing it", file=sys.stderr)
+        if not dry_run:
+            results.drop(method.key, seed)
+            publish()
+    if stale is not None:
+        report = f"{method.key} seed {seed} is out of date:\n  " + "\n  ".join(reasons)
+        if not (retrain_stale or dry_run):
+            raise SystemExit(
+                f"{report}\nRerun with --retrain-stale to move it and the rest of its cell to "
+                f"{work_dir / 'stale'} (nothing is deleted) and redo them, or use a new --work-dir "
+                "and a new --results."
+            )
+        print(report, file=sys.stderr)
+        if not dry_run:
+            target = set_aside(steps[stale:], work_dir, log_dir)
+            dropped = {"method": method.key, "seed": seed, **results.drop(method.key, seed)}
+            target.mkdir(parents=True, exist_ok=True)
+            (target / f"results_{method.key}_seed_{seed}.json").write_text(json.dumps(dropped, indent=2))
+            if dropped.keys() - {"method", "seed"}:
+                publish()  # its outcomes are no longer this recipe's: unpublish them now, not hours later
+            print(f"set aside in {target}", file=sys.stderr)
+        return False
+    if results.has(method.key, seed):
+        if results.provenance(method.key, seed) is None and not dry_run:  # a cell from before provenance
+            results.set_provenance(method.key, seed, cell_provenance(method, steps))
+            publish()
+        return True
+    return False
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--methods", default="mimicplay", help=f"comma list or 'all' ({', '.join(study.METHODS)})")
@@ -178,36 +223,8 @@ def main(argv: list[str] | None = None) -> None:
         problem = evaluated_cell_problem(method, seed, settings)
         if problem is not None and not args.dry_run:
             raise SystemExit(problem)
-        stale, reasons = first_stale_step(steps)
-        if stale is None and results.has(method.key, seed) and not all(step.marker.exists() for step in steps):
-            # Published, yet not all its steps are done here (a redo that stopped, another work dir):
-            # the published outcomes are not of these steps, so unpublish them and run the steps.
-            print(f"{method.key} seed {seed}: in {args.results} but unfinished in {settings.work_dir}; redoing it",
-                  file=sys.stderr)
-            if not args.dry_run:
-                results.drop(method.key, seed)
-                publish()
-        if stale is not None:
-            report = f"{method.key} seed {seed} is out of date:\n  " + "\n  ".join(reasons)
-            if not (args.retrain_stale or args.dry_run):
-                raise SystemExit(
-                    f"{report}\nRerun with --retrain-stale to move it and the rest of its cell to "
-                    f"{settings.work_dir / 'stale'} (nothing is deleted) and redo them, or use a new --work-dir "
-                    "and a new --results."
-                )
-            print(report, file=sys.stderr)
-            if not args.dry_run:
-                target = set_aside(steps[stale:], settings.work_dir, log_dir)
-                dropped = {"method": method.key, "seed": seed, **results.drop(method.key, seed)}
-                target.mkdir(parents=True, exist_ok=True)
-                (target / f"results_{method.key}_seed_{seed}.json").write_text(json.dumps(dropped, indent=2))
-                if dropped.keys() - {"method", "seed"}:
-                    publish()  # its outcomes are no longer this recipe's: unpublish them now, not hours later
-                print(f"set aside in {target}", file=sys.stderr)
-        elif results.has(method.key, seed):
-            if results.provenance(method.key, seed) is None and not args.dry_run:  # a cell from before provenance
-                results.set_provenance(method.key, seed, cell_provenance(method, steps))
-                publish()
+        if reconcile_cell(method, seed, steps, results, publish, settings.work_dir, log_dir,
+                          retrain_stale=args.retrain_stale, dry_run=args.dry_run):
             continue
         for step in steps:
             run(step, log_dir, args.dry_run, commit)

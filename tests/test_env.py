@@ -305,6 +305,20 @@ def test_progress_counts_subgoals_only_in_order_and_latches_them():
     assert tracker.undone(_state(bottom_knob=-1.0, **on_goal)) == ["turn_on_top_burner"]
 
 
+def test_subgoal_events_record_every_kitchen_subgoal_in_order_whatever_the_task():
+    from lerobot_mimicplay.envs.tasks import SubgoalEvents
+
+    events = SubgoalEvents()
+    events.reset(_state(light_switch=-0.6))  # already on at the start: not an event
+    assert events.first is None
+    events.update(_state(light_switch=-0.6, microwave=-1.0), 3)  # in no trained task's first place but task_1's
+    events.update(_state(light_switch=-0.6, microwave=-1.0, bottom_knob=-1.0), 7)
+    events.update(_state(light_switch=-0.6, microwave=0.0, bottom_knob=-1.0), 8)  # closed again: no event
+    events.update(_state(light_switch=-0.6, microwave=-1.0, bottom_knob=-1.0), 9)  # and reopened: a second one
+    assert events.events == [("open_microwave", 3), ("turn_on_bottom_burner", 7), ("open_microwave", 9)]
+    assert events.first == "open_microwave"
+
+
 def test_kettle_counts_only_when_set_down_upright_on_the_goal_burner():
     done = SUBGOALS["move_kettle"].is_done
     assert done(_state(kettle_pos=(0.22, 0.34, 1.6203)))
@@ -386,3 +400,4 @@ def test_finished_episodes_are_logged_for_the_subgoal_metric(tmp_path):
     assert [r["seed"] for r in records] == [5, 6]
     assert all(r["task"] == "unseen_easy" and r["num_subgoals"] == 3 and r["num_completed_subgoals"] == 0 for r in records)
     assert all(r["steps"] == 2 and r["is_success"] is False for r in records)
+    assert all(r["achieved_any"] == [] for r in records)  # zero actions change nothing

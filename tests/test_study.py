@@ -81,6 +81,40 @@ def test_episode_log_parsing(tmp_path):
         study.read_episode_outcomes(tmp_path / "missing")
 
 
+def test_eval_behaviour_counts_the_first_subgoal_each_episode_achieved(tmp_path, capsys):
+    from lerobot_mimicplay.evaluation.behaviour import NOTHING, summarise
+
+    folder = tmp_path / "eval" / "mimicplay" / "seed_0"
+    records = {
+        "task_2": [
+            {"task": "task_2", "achieved_any": [["open_microwave", 40], ["turn_on_top_burner", 300]]},
+            {"task": "task_2", "achieved_any": [["turn_on_top_burner", 90]]},
+            {"task": "task_2", "achieved_any": []},
+            {"task": "task_2"},  # logged before achieved_any existed
+        ],
+        "task_1": [{"task": "task_1", "achieved_any": [["open_microwave", 50], ["open_microwave", 400]]}],
+    }
+    for task, lines in records.items():
+        (folder / task / "episodes").mkdir(parents=True)
+        (folder / task / "episodes" / "env_0.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    tasks = summarise(records["task_2"] + records["task_1"])
+    task_2 = tasks["task_2"]
+    assert (task_2.episodes, task_2.recorded, task_2.unrecorded) == (4, 3, 1)
+    assert task_2.first == {"open_microwave": 1, "turn_on_top_burner": 1, NOTHING: 1}
+    assert task_2.first_is_the_tasks == 1 and task_2.achieved["turn_on_top_burner"] == 2
+    assert tasks["task_1"].achieved["open_microwave"] == 1  # episodes, not events
+    with pytest.raises(ValueError, match="unknown subgoals"):
+        summarise([{"task": "task_1", "achieved_any": [["fly_away", 3]]}])
+
+    script = load_script("eval_behaviour")
+    script.main(["--work-dir", str(tmp_path), "--json", str(tmp_path / "out.json")])
+    table = capsys.readouterr().out
+    assert "| task_2 (turn_on_top_burner) | 4 | 1/3 |" in table  # first column: open_microwave
+    assert json.loads((tmp_path / "out.json").read_text())["tasks"]["task_2"]["first_is_the_tasks"] == 1
+    with pytest.raises(SystemExit, match="kitchen_study.py --methods act"):
+        script.main(["--work-dir", str(tmp_path), "--method", "act"])
+
+
 def test_cell_outcomes_gather_every_task_folder(tmp_path):
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
     steps = study.cell_steps(settings, study.METHODS["act"], seed=0)
@@ -132,13 +166,18 @@ def test_each_cell_step_logs_to_its_own_file(tmp_path):
     assert all(log.parent == log_dir for log in logs)
 
 
-def load_runner():
+def load_script(name: str):
+    """A script of benchmarks/ as a module (the folder is not a package)."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("kitchen_study", REPO / "benchmarks" / "kitchen_study.py")
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def load_runner():
+    return load_script("kitchen_study")
 
 
 def test_a_half_run_evaluation_starts_again_from_an_empty_folder(tmp_path):

@@ -27,7 +27,7 @@ from lerobot_mimicplay.constants import ACTION_DIM, CAMERA_LEFT, CAMERA_RIGHT, C
 from lerobot_mimicplay.envs import scene as kitchen_scene  # configures headless GL before mujoco loads
 from lerobot_mimicplay.envs.calibration import calibration_from_mujoco, stereo_calibration_from_mujoco
 from lerobot_mimicplay.envs.controller import ControlLimits, DifferentialIKController, mat_to_quat, validate_action
-from lerobot_mimicplay.envs.tasks import KETTLE_REST_Z, ObjectState, SubgoalTracker, get_task, task_index
+from lerobot_mimicplay.envs.tasks import KETTLE_REST_Z, ObjectState, SubgoalEvents, SubgoalTracker, get_task, task_index
 from lerobot_mimicplay.hand_tracking.calibration import CameraCalibration, StereoCalibration
 
 import mujoco  # noqa: E402  (after scene: the GL backend is chosen there)
@@ -217,6 +217,7 @@ class MimicPlayKitchenEnv(gym.Env):
 
         self._renderer: mujoco.Renderer | None = None  # created on first render (inside a worker process)
         self.tracker = SubgoalTracker(self.task_spec)
+        self.events = SubgoalEvents()
         self._step_count = 0
         self._last_pixels: dict[str, np.ndarray] | None = None
 
@@ -336,6 +337,7 @@ class MimicPlayKitchenEnv(gym.Env):
         self._episode_seed = seed
         self._sample_initial_state()
         self.tracker.reset(self.object_state())
+        self.events.reset(self.object_state())
         self._step_count = 0
         return self._observation(), self._info()
 
@@ -344,7 +346,9 @@ class MimicPlayKitchenEnv(gym.Env):
         self.controller.apply_action(self.data, action)
         mujoco.mj_step(self.model, self.data, nstep=SUBSTEPS)
         self._step_count += 1
-        counted = self.tracker.update(self.object_state(), self._step_count)
+        object_state = self.object_state()
+        counted = self.tracker.update(object_state, self._step_count)
+        self.events.update(object_state, self._step_count)
         observation = self._observation()
         terminated = self.tracker.is_success
         truncated = self._step_count >= self._max_episode_steps and not terminated
@@ -352,7 +356,8 @@ class MimicPlayKitchenEnv(gym.Env):
         if (terminated or truncated) and self.episode_log is not None:
             self.episode_log.write(
                 {**info, "seed": self._episode_seed, "steps": self._step_count,
-                 "completed_at_step": list(self.tracker.completed_at_step)}
+                 "completed_at_step": list(self.tracker.completed_at_step),
+                 "achieved_any": [[name, at] for name, at in self.events.events]}
             )
         return observation, float(len(counted)), terminated, truncated, info
 

@@ -212,3 +212,31 @@ class SubgoalTracker:
     @property
     def subgoal_success(self) -> bool:
         return len(self.completed) >= 1
+
+
+class SubgoalEvents:
+    """Every subgoal of the kitchen that turned true during an episode, in any task, in order.
+
+    The progress rule only sees the task's own subgoals at their turn. To tell "the policy did the
+    wrong thing" from "it did nothing", an evaluation also needs what else it changed: e.g. a
+    controller that cannot tell tasks apart opens the microwave whatever the prompt asks for.
+    Each rising edge (false -> true) is one event; undoing and redoing a subgoal gives two.
+    """
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, int]] = []
+        self._previous: dict[str, bool] = {}
+
+    def reset(self, state: ObjectState) -> None:
+        self.events = []
+        self._previous = {name: subgoal.is_done(state) for name, subgoal in SUBGOALS.items()}
+
+    def update(self, state: ObjectState, step: int) -> None:
+        now = {name: subgoal.is_done(state) for name, subgoal in SUBGOALS.items()}
+        self.events += [(name, step) for name in SUBGOALS if now[name] and not self._previous[name]]
+        self._previous = now
+
+    @property
+    def first(self) -> str | None:
+        """The first subgoal the episode achieved, of any task (None if none)."""
+        return self.events[0][0] if self.events else None

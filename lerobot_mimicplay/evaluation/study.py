@@ -257,21 +257,23 @@ def dataset_seconds(root: Path) -> tuple[float, int]:
     return info["total_frames"] / info["fps"], info["total_episodes"]
 
 
-def read_episode_outcomes(log_dir: Path) -> dict[str, list[dict[str, bool]]]:
-    """Per task, the paper's two metrics for every evaluated episode, from the env's episode log."""
+def read_episode_records(log_dir: Path) -> list[dict]:
+    """Every episode record (one JSON line per finished episode) of the env's episode log folder."""
     import json
 
-    from lerobot_mimicplay.evaluation.results import episode_outcome
-
-    outcomes: dict[str, list[dict[str, bool]]] = {}
     files = sorted(log_dir.glob("*.jsonl"))
     if not files:
         raise FileNotFoundError(f"No episode log in {log_dir}: was lerobot-eval run with --env.episode_log_dir?")
-    for file in files:
-        for line in file.read_text().splitlines():
-            if line.strip():
-                record = json.loads(line)
-                outcomes.setdefault(record["task"], []).append(
-                    episode_outcome(record["num_completed_subgoals"], record["num_subgoals"])
-                )
+    return [json.loads(line) for file in files for line in file.read_text().splitlines() if line.strip()]
+
+
+def read_episode_outcomes(log_dir: Path) -> dict[str, list[dict[str, bool]]]:
+    """Per task, the paper's two metrics for every evaluated episode, from the env's episode log."""
+    from lerobot_mimicplay.evaluation.results import episode_outcome
+
+    outcomes: dict[str, list[dict[str, bool]]] = {}
+    for record in read_episode_records(log_dir):
+        outcomes.setdefault(record["task"], []).append(
+            episode_outcome(record["num_completed_subgoals"], record["num_subgoals"])
+        )
     return outcomes
