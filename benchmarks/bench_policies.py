@@ -1,6 +1,6 @@
 """Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
 
-Prints six tables (all numbers measured in this run, on whatever the machine was doing then):
+Prints seven tables (all numbers measured in this run, on whatever the machine was doing then):
 
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
@@ -18,6 +18,8 @@ Prints six tables (all numbers measured in this run, on whatever the machine was
    interleaved on the same batches.
 6. Stage-2 training steps with the wrist encoder trained through all 10 window frames (the paper)
    against the last 2 (`wrist_grad_frames=2`, the cpu recipe), interleaved on the same batches.
+7. Training steps of both stages with the ResNet-18 trunk's 4 residual stages (the paper) against 3
+   (`vision_resnet_stages=3`), interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -65,7 +67,7 @@ def _datasets(root: Path, episodes: int, frames: int, use_videos: bool) -> dict[
     }
 
 
-def _paper_planner(human_root: Path, robot_root: Path, folder: Path):
+def _paper_planner(human_root: Path, robot_root: Path, folder: Path, **overrides):
     from policy_data import tiny_planner_policy  # builds through make_policy; we override to paper size
 
     from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
@@ -73,6 +75,7 @@ def _paper_planner(human_root: Path, robot_root: Path, folder: Path):
     defaults = MimicPlayPlannerConfig(device="cpu")
     paper = {k: getattr(defaults, k) for k in ("vision_resnet_stages", "spatial_softmax_keypoints", "image_feature_dim",
                                                 "mlp_hidden_dims", "gmm_modes", "trajectory_points")}
+    paper.update(overrides)
     policy = tiny_planner_policy(human_root, **paper, kl_weight=1000.0, kl_robot_dataset_root=str(robot_root),
                                  goal_horizon_min=20, goal_horizon_max=60)
     policy.save_pretrained(folder)
@@ -442,6 +445,32 @@ def bench_wrist_grad(data: dict[str, Path], work: Path, steps: int, batch_size: 
     return out
 
 
+def bench_stages(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Training steps of both stages with the full ResNet-18 trunk (4 residual stages, a 3x3 map
+    at 84 px: the paper) against 3 stages (a 6x6 map, 256 channels), under bf16 autocast as the cpu
+    recipes train, interleaved on the same batches. The controller's planner is the same 4-stage one
+    for both, so only its own wrist encoder differs."""
+    planner_folder = work / "planner_paper"
+    if not planner_folder.exists():
+        _paper_planner(data["human"], data["robot"], planner_folder)
+    out = {}
+    for stage in ("planner", "controller"):
+        policies = {}
+        for stages in (4, 3):
+            torch.manual_seed(0)
+            name = f"{stages} stages"
+            if stage == "planner":
+                policies[name] = _paper_planner(data["human"], data["robot"], work / f"planner_{stages}_stages",
+                                                vision_resnet_stages=stages)
+            else:
+                policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"],
+                                                   vision_resnet_stages=stages, wrist_grad_frames=2)
+        root = data["human"] if stage == "planner" else data["robot"]
+        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast=set(policies))
+        out[stage]["speedup_3_vs_4"] = out[stage]["4 stages"]["median_step_s"] / out[stage]["3 stages"]["median_step_s"]
+    return out
+
+
 # ------------------------------------------------------------------------------------ 4. memory
 MEMORY_SNIPPET = r"""
 import json, sys, torch
@@ -502,7 +531,7 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad"], action="append")
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -513,7 +542,7 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -533,6 +562,8 @@ def main() -> None:
             results["precision"] = bench_precision(data, work, args.train_steps, args.batch_size)
         if "wrist_grad" in parts:
             results["wrist_grad"] = bench_wrist_grad(data, work, args.train_steps, args.batch_size)
+        if "stages" in parts:
+            results["stages"] = bench_stages(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -577,6 +608,12 @@ def _print_tables(r: dict) -> None:
         for name in ("all 10 frames", "last 2 frames"):
             print(f"  {name:14s} {w[name]['median_step_s']:.2f} s/step ({w[name]['samples_per_s']:.2f} samples/s)")
         print(f"  speed-up {w['speedup_last2_vs_all']:.2f}x")
+    if "stages" in r:
+        print("training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch 16, interleaved")
+        for stage in ("planner", "controller"):
+            st = r["stages"][stage]
+            print(f"  {stage:10s} 4 stages {st['4 stages']['median_step_s']:.2f} s/step  "
+                  f"3 stages {st['3 stages']['median_step_s']:.2f} s/step  speed-up {st['speedup_3_vs_4']:.2f}x")
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")

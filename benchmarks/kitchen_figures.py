@@ -108,7 +108,8 @@ def draw_rollouts(args: argparse.Namespace) -> list[Path]:
     eval_dir = args.eval_dir or study.cell_eval_dir(settings, method, args.seed)
     require_path(eval_dir, f"lerobot-eval output of '{method.key}'", study_command(method.key, args.seed, args.work_dir))
     prompts = dataset(args, str(args.prompts)) if args.prompts else dataset(args, f"prompts/{method.prompt_source}")
-    return rollout_gifs(eval_dir, prompts, args.out_dir, args.tasks.split(","), episode=args.episode)
+    return rollout_gifs(eval_dir, prompts, args.out_dir, args.tasks.split(","), episode=args.episode,
+                        max_bytes=int(args.gif_max_mb * 1e6))
 
 
 def draw_bars(args: argparse.Namespace) -> list[Path]:
@@ -146,6 +147,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--prompts", type=Path, default=None, help="prompt dataset (default: the study's, by method)")
     parser.add_argument("--tasks", default=",".join(ALL_TASKS))
     parser.add_argument("--episode", type=int, default=0, help="which rendered eval episode per task")
+    parser.add_argument("--gif-max-mb", type=float, default=3.0, help="largest rollout GIF, MB (fewer frames kept)")
     parser.add_argument("--results", type=Path, default=REPO / "benchmarks" / "results" / "kitchen.json")
     return parser.parse_args(argv)
 

@@ -173,8 +173,10 @@ def rollout_gifs(
     tasks: list[str],
     episode: int = 0,
     camera: str | None = None,
+    max_bytes: int = MAX_GIF_BYTES,
 ) -> list[Path]:
-    """One `rollout_<task>.gif` per task in `out_dir` from a lerobot-eval output and the prompts."""
+    """One `rollout_<task>.gif` per task in `out_dir` from a lerobot-eval output and the prompts,
+    each under `max_bytes` (fewer frames kept for a smaller file)."""
     from tqdm import tqdm
 
     from lerobot_mimicplay.constants import OBS_IMAGE_LEFT
@@ -188,5 +190,6 @@ def rollout_gifs(
         success = rollout_success(task_dir, task, episode)
         outcome = "" if success is None else (": success" if success else ": failed")
         caption = f"rollout {task}{outcome} (left, right, wrist)"
-        written.append(write_side_by_side_gif(rollout, fps, prompt, prompt_fps, Path(out_dir) / f"rollout_{task}.gif", caption))
+        written.append(write_side_by_side_gif(rollout, fps, prompt, prompt_fps, Path(out_dir) / f"rollout_{task}.gif",
+                                              caption, max_bytes=max_bytes))
     return written
