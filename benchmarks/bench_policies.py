@@ -123,8 +123,7 @@ class _Bf16Autocast:
 def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bool) -> dict:
     from lerobot_mimicplay.policies.common.bf16_inference import resolve_acceleration
 
-    planner_folder = work / "planner_paper"
-    _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     mimicplay = _paper_controller(data["robot"], planner_folder, data["prompts"]).eval()
     default = resolve_acceleration(mimicplay.config.inference_acceleration, "cpu")
     variants = {f"mimicplay (default: {default})": mimicplay}
@@ -218,9 +217,7 @@ def _to_float(batch: dict, dataset) -> dict:
 def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
     from lerobot.policies.factory import make_pre_post_processors
 
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     results = {}
     policies = {}
     for reuse in ("none", "batch", "cache"):
@@ -406,26 +403,44 @@ def _interleaved_training(policies: dict, root: Path, batch_size: int, steps: in
     }
 
 
+def _shared_planner(data: dict[str, Path], work: Path) -> Path:
+    """The paper-size planner the stage-2 variants share (built once per run)."""
+    folder = work / "planner_paper"
+    if not folder.exists():
+        _paper_planner(data["human"], data["robot"], folder)
+    return folder
+
+
+def _both_stages(
+    data: dict[str, Path], work: Path, steps: int, batch_size: int,
+    variants: dict[str, tuple[dict, dict]], autocast: set[str],
+) -> dict:
+    """Interleaved training steps of each variant (name -> planner overrides, controller overrides),
+    for stage 1 on human play, then stage 2 (on the shared planner) on robot demos."""
+    planner_folder = _shared_planner(data, work)
+    out = {}
+    for stage in ("planner", "controller"):
+        policies = {}
+        for name, (planner_overrides, controller_overrides) in variants.items():
+            torch.manual_seed(0)
+            if stage == "planner":
+                policies[name] = _paper_planner(data["human"], data["robot"], work / f"planner_{name.replace(' ', '_')}",
+                                                **planner_overrides)
+            else:
+                policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"], **controller_overrides)
+        root = data["human"] if stage == "planner" else data["robot"]
+        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast=autocast)
+    return out
+
+
 def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
     """Training steps of both stages in float32 and under bf16 autocast (what `--policy.use_amp=true`
     gives on a CPU through accelerate), interleaved step by step on the same batches; the GMM heads
     and the KL statistics stay float32 in both."""
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
-    out = {}
-    for stage in ("planner", "controller"):
-        policies = {}
-        for precision in ("float32", "bf16 autocast"):
-            torch.manual_seed(0)
-            if stage == "planner":
-                policies[precision] = _paper_planner(data["human"], data["robot"], work / f"planner_{precision[:4]}")
-            else:
-                policies[precision] = _paper_controller(data["robot"], planner_folder, data["prompts"])
-        root = data["human"] if stage == "planner" else data["robot"]
-        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast={"bf16 autocast"})
-        out[stage]["speedup_bf16_vs_float32"] = (out[stage]["float32"]["median_step_s"]
-                                                 / out[stage]["bf16 autocast"]["median_step_s"])
+    out = _both_stages(data, work, steps, batch_size, {"float32": ({}, {}), "bf16 autocast": ({}, {})},
+                       autocast={"bf16 autocast"})
+    for stage in out.values():
+        stage["speedup_bf16_vs_float32"] = stage["float32"]["median_step_s"] / stage["bf16 autocast"]["median_step_s"]
     return out
 
 
@@ -433,9 +448,7 @@ def bench_wrist_grad(data: dict[str, Path], work: Path, steps: int, batch_size: 
     """Stage-2 training steps with the wrist encoder trained through every window frame (the paper)
     against the last 2 only (`wrist_grad_frames=2`, the cpu recipe), both under bf16 autocast as
     the cpu recipe trains, interleaved on the same batches."""
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     policies = {}
     for name, grad_frames in (("all 10 frames", None), ("last 2 frames", 2)):
         torch.manual_seed(0)
@@ -450,24 +463,12 @@ def bench_stages(data: dict[str, Path], work: Path, steps: int, batch_size: int)
     at 84 px: the paper) against 3 stages (a 6x6 map, 256 channels), under bf16 autocast as the cpu
     recipes train, interleaved on the same batches. The controller's planner is the same 4-stage one
     for both, so only its own wrist encoder differs."""
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
-    out = {}
-    for stage in ("planner", "controller"):
-        policies = {}
-        for stages in (4, 3):
-            torch.manual_seed(0)
-            name = f"{stages} stages"
-            if stage == "planner":
-                policies[name] = _paper_planner(data["human"], data["robot"], work / f"planner_{stages}_stages",
-                                                vision_resnet_stages=stages)
-            else:
-                policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"],
-                                                   vision_resnet_stages=stages, wrist_grad_frames=2)
-        root = data["human"] if stage == "planner" else data["robot"]
-        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast=set(policies))
-        out[stage]["speedup_3_vs_4"] = out[stage]["4 stages"]["median_step_s"] / out[stage]["3 stages"]["median_step_s"]
+    variants = {
+        f"{n} stages": ({"vision_resnet_stages": n}, {"vision_resnet_stages": n, "wrist_grad_frames": 2}) for n in (4, 3)
+    }
+    out = _both_stages(data, work, steps, batch_size, variants, autocast=set(variants))
+    for stage in out.values():
+        stage["speedup_3_vs_4"] = stage["4 stages"]["median_step_s"] / stage["3 stages"]["median_step_s"]
     return out
 
 
@@ -513,9 +514,7 @@ print(json.dumps({{"peak_rss_MiB": after, "rss_before_training_MiB": before}}))
 
 
 def bench_memory(data: dict[str, Path], work: Path) -> dict:
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     out = {}
     for stage in ("planner", "controller"):
         code = MEMORY_SNIPPET.format(
