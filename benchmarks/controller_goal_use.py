@@ -5,8 +5,9 @@ action NLL on held-out robot episodes is no worse when each window gets the goal
 episode (at the same fraction of that episode), it ignores the plan, and in closed loop it can
 only guess which task it is doing. Printed per dataset: the mean per-window action NLL with the own
 goal (H ~ U[goal_horizon_min, goal_horizon_max] ahead, as in training) and with the swapped goal,
-over windows spread evenly over every episode; evaluation mode (no dropout), the checkpoint's own
-pre-processor.
+over windows spread evenly over the dataset (or, with `--first-frames N`, over the first N frames
+of each episode, where the trained tasks start alike and only the plan says which one it is);
+evaluation mode (no dropout), the checkpoint's own pre-processor.
 
     python benchmarks/controller_goal_use.py --policy RUN/controller/checkpoints/last/pretrained_model \
         --dataset DATA/prompts/robot --dataset DATA/robot_demos
@@ -50,7 +51,22 @@ def swapped_goals(goal: np.ndarray, episode: np.ndarray, bounds: dict[int, tuple
     return out
 
 
-def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int) -> dict:
+def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames: int | None) -> np.ndarray:
+    """Frame indices of the windows: `windows` spread evenly over the dataset, or, with
+    `first_frames`, windows // episodes per episode spread over each episode's first frames (where
+    the trained tasks all start alike and only the plan can tell the controller which one it does)."""
+    if first_frames is None:
+        total = max(end for _, end in bounds.values())
+        return np.linspace(0, total - 1, windows).round().astype(int)
+    per_episode = max(1, windows // len(bounds))
+    return np.concatenate([
+        np.unique(np.linspace(start, min(end, start + first_frames) - 1, per_episode).round().astype(int))
+        for start, end in (bounds[e] for e in sorted(bounds))
+    ])
+
+
+def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int,
+             first_frames: int | None = None) -> dict:
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.factory import resolve_delta_timestamps
 
@@ -65,7 +81,7 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
     policy.attach_dataset(dataset_root)
     bounds = {e: (int(probe.meta.episodes[e]["dataset_from_index"]), int(probe.meta.episodes[e]["dataset_to_index"]))
               for e in range(probe.meta.total_episodes)}
-    chosen = np.linspace(0, len(dataset) - 1, windows).round().astype(int)
+    chosen = window_starts(bounds, windows, first_frames)
     rng = np.random.default_rng(seed)
     nll = {"own goal": [], "other task's goal": []}
     for start in range(0, len(chosen), batch_size):
@@ -81,7 +97,7 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
             nll[name] += per_window.tolist()
     own, other = np.asarray(nll["own goal"]), np.asarray(nll["other task's goal"])
     return {
-        "dataset": str(dataset_root), "windows": len(own), "episodes": len(bounds),
+        "dataset": str(dataset_root), "windows": len(own), "episodes": len(bounds), "first_frames": first_frames,
         "nll_own_goal": float(own.mean()), "nll_other_task_goal": float(other.mean()),
         "nll_gap": float(other.mean() - own.mean()),
         "windows_worse_with_other_goal": float((other > own).mean()),
@@ -93,6 +109,8 @@ def main() -> None:
     parser.add_argument("--policy", type=Path, required=True, help="a stage-2 pretrained_model folder")
     parser.add_argument("--dataset", type=Path, action="append", required=True, help="robot episodes of several tasks")
     parser.add_argument("--windows", type=int, default=240, help="windows per dataset, spread evenly")
+    parser.add_argument("--first-frames", type=int, default=None,
+                        help="only windows within the first N frames of each episode (where tasks start alike)")
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path)
@@ -101,7 +119,7 @@ def main() -> None:
     policy, pre = load_controller(args.policy)
     results = {"policy": str(args.policy), "datasets": []}
     for root in args.dataset:
-        r = goal_use(policy, pre, root, args.windows, args.batch_size, args.seed)
+        r = goal_use(policy, pre, root, args.windows, args.batch_size, args.seed, args.first_frames)
         results["datasets"].append(r)
         print(f"{root}: action NLL {r['nll_own_goal']:.2f} with the own goal, {r['nll_other_task_goal']:.2f} with "
               f"another task's (gap {r['nll_gap']:+.2f}; {100 * r['windows_worse_with_other_goal']:.0f}% of "

@@ -329,6 +329,9 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     swapped = script.swapped_goals(np.array([0, 9, 20, 39, 45]), np.array([0, 0, 1, 2, 3]), bounds, tasks)
     # The same fraction of the next episode of another task (episode 1 is task a too); the last wraps around.
     assert swapped.tolist() == [30, 39, 35, 49, 5]
+    # Windows spread over the whole dataset, or over the first frames of each episode.
+    assert script.window_starts(bounds, 5, None).tolist() == [0, 12, 24, 37, 49]
+    assert script.window_starts(bounds, 8, 5).tolist() == [0, 4, 10, 14, 30, 34, 40, 44]
 
     torch.manual_seed(0)
     policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))

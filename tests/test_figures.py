@@ -182,6 +182,34 @@ def test_embedding_figures_on_tiny_data(planner_checkpoint, mse_planner_checkpoi
     assert set(result["feature_kl"]) == {"kl", "no_kl"} and all(v >= 0 for v in result["feature_kl"].values())
 
 
+def test_goal_probe_separates_what_features_hold_from_what_they_do_not(planner_checkpoint, tmp_path):
+    from policy_data import make_robot_demos
+
+    from lerobot_mimicplay.evaluation.figures import load_planner
+    from lerobot_mimicplay.evaluation.goal_probe import goal_probe, linear_probe_accuracy
+
+    rng = np.random.default_rng(0)
+    labels = ["a", "b", "c"] * 40
+    groups = np.repeat(np.arange(20), 6)  # 20 episodes of 6 frames
+    offsets = {"a": 0.0, "b": 4.0, "c": 8.0}
+    separable = rng.normal(size=(120, 5)) + np.array([[offsets[t]] for t in labels])
+    assert linear_probe_accuracy(separable, labels, groups) > 0.95
+    assert linear_probe_accuracy(rng.normal(size=(120, 5)), labels, groups) < 0.6  # chance is 1/3
+    with pytest.raises(ValueError, match="at least 5 episodes"):
+        linear_probe_accuracy(separable[:12], labels[:12], groups[:12])
+    with pytest.raises(ValueError, match=r"\['c'\] have a single episode"):
+        linear_probe_accuracy(separable[:18], ["a", "b"] * 6 + ["c"] * 6, np.repeat([0, 1, 2, 3, 4], [3, 3, 3, 3, 6]))
+
+    root = make_robot_demos(tmp_path / "demos", episodes=6)
+    policy = load_planner(planner_checkpoint)
+    source = FrameSource.open(root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    result = goal_probe(policy, source, horizon=5, per_episode=3, within=10, folds=3)
+    assert result["frames"] == 18 and result["episodes"] == 6
+    assert set(result["accuracy"]) == {"goal pixels (16x16, both views)", "goal visual features", "latent plan",
+                                       "current visual features (control)"}
+    assert all(0.0 <= value <= 1.0 for value in result["accuracy"].values())
+
+
 def test_domain_kl_is_zero_for_one_distribution_and_grows_with_a_shift():
     from lerobot_mimicplay.evaluation.embeddings import domain_kl
 
