@@ -1,6 +1,6 @@
 """Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
 
-Prints six tables (all numbers measured in this run, on whatever the machine was doing then):
+Prints seven tables (all numbers measured in this run, on whatever the machine was doing then):
 
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
@@ -18,6 +18,8 @@ Prints six tables (all numbers measured in this run, on whatever the machine was
    interleaved on the same batches.
 6. Stage-2 training steps with the wrist encoder trained through all 10 window frames (the paper)
    against the last 2 (`wrist_grad_frames=2`, the cpu recipe), interleaved on the same batches.
+7. Training steps of both stages with the ResNet-18 trunk's 4 residual stages (the paper) against 3
+   (`vision_resnet_stages=3`), interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -65,7 +67,7 @@ def _datasets(root: Path, episodes: int, frames: int, use_videos: bool) -> dict[
     }
 
 
-def _paper_planner(human_root: Path, robot_root: Path, folder: Path):
+def _paper_planner(human_root: Path, robot_root: Path, folder: Path, **overrides):
     from policy_data import tiny_planner_policy  # builds through make_policy; we override to paper size
 
     from lerobot_mimicplay.policies.mimicplay_planner.configuration_mimicplay_planner import MimicPlayPlannerConfig
@@ -73,6 +75,7 @@ def _paper_planner(human_root: Path, robot_root: Path, folder: Path):
     defaults = MimicPlayPlannerConfig(device="cpu")
     paper = {k: getattr(defaults, k) for k in ("vision_resnet_stages", "spatial_softmax_keypoints", "image_feature_dim",
                                                 "mlp_hidden_dims", "gmm_modes", "trajectory_points")}
+    paper.update(overrides)
     policy = tiny_planner_policy(human_root, **paper, kl_weight=1000.0, kl_robot_dataset_root=str(robot_root),
                                  goal_horizon_min=20, goal_horizon_max=60)
     policy.save_pretrained(folder)
@@ -120,8 +123,7 @@ class _Bf16Autocast:
 def bench_latency(data: dict[str, Path], work: Path, calls: int, compile_too: bool) -> dict:
     from lerobot_mimicplay.policies.common.bf16_inference import resolve_acceleration
 
-    planner_folder = work / "planner_paper"
-    _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     mimicplay = _paper_controller(data["robot"], planner_folder, data["prompts"]).eval()
     default = resolve_acceleration(mimicplay.config.inference_acceleration, "cpu")
     variants = {f"mimicplay (default: {default})": mimicplay}
@@ -215,9 +217,7 @@ def _to_float(batch: dict, dataset) -> dict:
 def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
     from lerobot.policies.factory import make_pre_post_processors
 
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     results = {}
     policies = {}
     for reuse in ("none", "batch", "cache"):
@@ -403,26 +403,44 @@ def _interleaved_training(policies: dict, root: Path, batch_size: int, steps: in
     }
 
 
+def _shared_planner(data: dict[str, Path], work: Path) -> Path:
+    """The paper-size planner the stage-2 variants share (built once per run)."""
+    folder = work / "planner_paper"
+    if not folder.exists():
+        _paper_planner(data["human"], data["robot"], folder)
+    return folder
+
+
+def _both_stages(
+    data: dict[str, Path], work: Path, steps: int, batch_size: int,
+    variants: dict[str, tuple[dict, dict]], autocast: set[str],
+) -> dict:
+    """Interleaved training steps of each variant (name -> planner overrides, controller overrides),
+    for stage 1 on human play, then stage 2 (on the shared planner) on robot demos."""
+    planner_folder = _shared_planner(data, work)
+    out = {}
+    for stage in ("planner", "controller"):
+        policies = {}
+        for name, (planner_overrides, controller_overrides) in variants.items():
+            torch.manual_seed(0)
+            if stage == "planner":
+                policies[name] = _paper_planner(data["human"], data["robot"], work / f"planner_{name.replace(' ', '_')}",
+                                                **planner_overrides)
+            else:
+                policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"], **controller_overrides)
+        root = data["human"] if stage == "planner" else data["robot"]
+        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast=autocast)
+    return out
+
+
 def bench_precision(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
     """Training steps of both stages in float32 and under bf16 autocast (what `--policy.use_amp=true`
     gives on a CPU through accelerate), interleaved step by step on the same batches; the GMM heads
     and the KL statistics stay float32 in both."""
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
-    out = {}
-    for stage in ("planner", "controller"):
-        policies = {}
-        for precision in ("float32", "bf16 autocast"):
-            torch.manual_seed(0)
-            if stage == "planner":
-                policies[precision] = _paper_planner(data["human"], data["robot"], work / f"planner_{precision[:4]}")
-            else:
-                policies[precision] = _paper_controller(data["robot"], planner_folder, data["prompts"])
-        root = data["human"] if stage == "planner" else data["robot"]
-        out[stage] = _interleaved_training(policies, root, batch_size, steps, autocast={"bf16 autocast"})
-        out[stage]["speedup_bf16_vs_float32"] = (out[stage]["float32"]["median_step_s"]
-                                                 / out[stage]["bf16 autocast"]["median_step_s"])
+    out = _both_stages(data, work, steps, batch_size, {"float32": ({}, {}), "bf16 autocast": ({}, {})},
+                       autocast={"bf16 autocast"})
+    for stage in out.values():
+        stage["speedup_bf16_vs_float32"] = stage["float32"]["median_step_s"] / stage["bf16 autocast"]["median_step_s"]
     return out
 
 
@@ -430,15 +448,27 @@ def bench_wrist_grad(data: dict[str, Path], work: Path, steps: int, batch_size: 
     """Stage-2 training steps with the wrist encoder trained through every window frame (the paper)
     against the last 2 only (`wrist_grad_frames=2`, the cpu recipe), both under bf16 autocast as
     the cpu recipe trains, interleaved on the same batches."""
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     policies = {}
     for name, grad_frames in (("all 10 frames", None), ("last 2 frames", 2)):
         torch.manual_seed(0)
         policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"], wrist_grad_frames=grad_frames)
     out = _interleaved_training(policies, data["robot"], batch_size, steps, autocast=set(policies))
     out["speedup_last2_vs_all"] = out["all 10 frames"]["median_step_s"] / out["last 2 frames"]["median_step_s"]
+    return out
+
+
+def bench_stages(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Training steps of both stages with the full ResNet-18 trunk (4 residual stages, a 3x3 map
+    at 84 px: the paper) against 3 stages (a 6x6 map, 256 channels), under bf16 autocast as the cpu
+    recipes train, interleaved on the same batches. The controller's planner is the same 4-stage one
+    for both, so only its own wrist encoder differs."""
+    variants = {
+        f"{n} stages": ({"vision_resnet_stages": n}, {"vision_resnet_stages": n, "wrist_grad_frames": 2}) for n in (4, 3)
+    }
+    out = _both_stages(data, work, steps, batch_size, variants, autocast=set(variants))
+    for stage in out.values():
+        stage["speedup_3_vs_4"] = stage["4 stages"]["median_step_s"] / stage["3 stages"]["median_step_s"]
     return out
 
 
@@ -484,9 +514,7 @@ print(json.dumps({{"peak_rss_MiB": after, "rss_before_training_MiB": before}}))
 
 
 def bench_memory(data: dict[str, Path], work: Path) -> dict:
-    planner_folder = work / "planner_paper"
-    if not planner_folder.exists():
-        _paper_planner(data["human"], data["robot"], planner_folder)
+    planner_folder = _shared_planner(data, work)
     out = {}
     for stage in ("planner", "controller"):
         code = MEMORY_SNIPPET.format(
@@ -502,7 +530,7 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad"], action="append")
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -513,7 +541,7 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -533,6 +561,8 @@ def main() -> None:
             results["precision"] = bench_precision(data, work, args.train_steps, args.batch_size)
         if "wrist_grad" in parts:
             results["wrist_grad"] = bench_wrist_grad(data, work, args.train_steps, args.batch_size)
+        if "stages" in parts:
+            results["stages"] = bench_stages(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -577,6 +607,12 @@ def _print_tables(r: dict) -> None:
         for name in ("all 10 frames", "last 2 frames"):
             print(f"  {name:14s} {w[name]['median_step_s']:.2f} s/step ({w[name]['samples_per_s']:.2f} samples/s)")
         print(f"  speed-up {w['speedup_last2_vs_all']:.2f}x")
+    if "stages" in r:
+        print("training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch 16, interleaved")
+        for stage in ("planner", "controller"):
+            st = r["stages"][stage]
+            print(f"  {stage:10s} 4 stages {st['4 stages']['median_step_s']:.2f} s/step  "
+                  f"3 stages {st['3 stages']['median_step_s']:.2f} s/step  speed-up {st['speedup_3_vs_4']:.2f}x")
     if "training" in r:
         tr = r["training"]
         print("stage-2 training, batch 16, paper size (median over timed steps)")
