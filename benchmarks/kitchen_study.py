@@ -137,6 +137,7 @@ def reconcile_cell(
         if not dry_run:
             results.drop(method.key, seed)
             publish()
+        return False  # its steps run (a dry run prints them)
     if stale is not None:
         report = f"{method.key} seed {seed} is out of date:\n  " + "\n  ".join(reasons)
         if not (retrain_stale or dry_run):

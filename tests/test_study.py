@@ -129,16 +129,30 @@ def test_cell_outcomes_gather_every_task_folder(tmp_path):
     assert [o[SUBGOAL] for o in outcomes["task_2"]] == [False, True]
 
 
-def test_dry_run_prints_the_commands(tmp_path):
+@pytest.mark.parametrize("published_elsewhere", [False, True])
+def test_dry_run_prints_the_commands(tmp_path, published_elsewhere):
+    """Also when the results file already holds the cell from another work dir (as the committed
+    kitchen.json does for a fresh one): a real run would redo it, so a dry run prints its steps,
+    and changes nothing."""
+    from lerobot_mimicplay.evaluation.results import StudyResults, episode_outcome
+
+    results_path = tmp_path / "results" / "kitchen.json"
+    if published_elsewhere:
+        results = StudyResults(results_path)
+        results.add("mimicplay", 0, {"task_1": [episode_outcome(1, 4)]})
+        results.write({"recipe": "cpu"}, tuple(study.METHODS))
+    before = results_path.read_text() if published_elsewhere else None
     result = subprocess.run(
         [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "mimicplay", "--seeds", "0",
-         "--work-dir", str(tmp_path), "--dry-run"],
+         "--work-dir", str(tmp_path / "work"), "--results", str(results_path), "--dry-run"],
         capture_output=True, text=True, timeout=120,
     )
     assert result.returncode == 0, result.stderr
     lines = result.stdout.splitlines()
     assert any("mimicplay-generate robot-demos" in line for line in lines)
     assert any("lerobot-eval" in line for line in lines)
+    if published_elsewhere:
+        assert "unfinished in" in result.stderr and results_path.read_text() == before
 
 
 def test_only_the_datasets_the_chosen_methods_need_are_generated(tmp_path):
