@@ -58,11 +58,10 @@ def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames
     if first_frames is None:
         total = max(end for _, end in bounds.values())
         return np.linspace(0, total - 1, windows).round().astype(int)
-    per_episode = max(1, windows // len(bounds))
-    return np.concatenate([
-        np.unique(np.linspace(start, min(end, start + first_frames) - 1, per_episode).round().astype(int))
-        for start, end in (bounds[e] for e in sorted(bounds))
-    ])
+    from lerobot_mimicplay.evaluation.figures import episode_start_frames
+
+    index, _ = episode_start_frames([bounds[e] for e in sorted(bounds)], max(1, windows // len(bounds)), first_frames)
+    return index
 
 
 def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int,

@@ -336,8 +336,9 @@ class MimicPlayKitchenEnv(gym.Env):
         super().reset(seed=seed)
         self._episode_seed = seed
         self._sample_initial_state()
-        self.tracker.reset(self.object_state())
-        self.events.reset(self.object_state())
+        object_state = self.object_state()
+        self.tracker.reset(object_state)
+        self.events.reset(object_state)
         self._step_count = 0
         return self._observation(), self._info()
 

@@ -182,6 +182,18 @@ def goal_index(index: np.ndarray, episode_end: np.ndarray, horizon: int) -> np.n
     return np.minimum(np.asarray(index) + horizon, np.asarray(episode_end) - 1)
 
 
+def episode_start_frames(ranges: list[tuple[int, int]], per_episode: int, within: int) -> tuple[np.ndarray, np.ndarray]:
+    """Up to `per_episode` frame indices evenly over the first `within` frames of each episode
+    (`ranges`: (first, one-past-last) per episode, in order), and the position in `ranges` of each:
+    where the trained tasks start alike and only the goal tells them apart."""
+    index, episode = [], []
+    for number, (start, end) in enumerate(ranges):
+        picks = np.unique(np.linspace(start, min(end, start + within) - 1, per_episode).round().astype(np.int64))
+        index.append(picks)
+        episode.append(np.full(len(picks), number))
+    return np.concatenate(index), np.concatenate(episode)
+
+
 def evenly_spaced_frames(source: FrameSource, count: int, horizon: int, min_future: int) -> list[tuple[int, int]]:
     """`count` (frame index, episode end) pairs spread over the dataset, from frames whose effector is
     known and whose goal `horizon` ahead and `min_future` future points lie inside the episode.

@@ -14,7 +14,14 @@ from typing import Any
 
 import numpy as np
 
-from lerobot_mimicplay.evaluation.figures import FrameSource, encode_frames, goal_index, latent_plans, task_label
+from lerobot_mimicplay.evaluation.figures import (
+    FrameSource,
+    encode_frames,
+    episode_start_frames,
+    goal_index,
+    latent_plans,
+    task_label,
+)
 
 PROBE_FOLDS = 5
 
@@ -46,18 +53,6 @@ def linear_probe_accuracy(features: np.ndarray, labels: list[str], groups: np.nd
     return float(np.mean(scores))
 
 
-def early_frames(source: FrameSource, per_episode: int, within: int) -> tuple[np.ndarray, np.ndarray]:
-    """`per_episode` frames evenly over the first `within` frames of every episode, where all trained
-    tasks start from the same closed kitchen and only the goal tells them apart; and their episodes."""
-    index, episode = [], []
-    for number, (start, end) in enumerate(source.episode_ranges()):
-        last = min(end, start + within) - 1
-        picks = np.unique(np.linspace(start, last, per_episode).round().astype(np.int64))
-        index.append(picks)
-        episode.append(np.full(len(picks), number))
-    return np.concatenate(index), np.concatenate(episode)
-
-
 def small_pixels(source: FrameSource, keys: list[str], index: np.ndarray, size: int = 16) -> np.ndarray:
     """Both views of each frame, area-downsampled to size x size, flattened: the no-encoder reference."""
     import torch
@@ -72,8 +67,8 @@ def goal_probe(
 ) -> dict[str, Any]:
     """Probe accuracies of the task from the goal frame's pixels, its visual features, the latent
     plan, and (the control) the current frame's features, on early frames of every episode."""
-    index, episode = early_frames(source, per_episode, within)
     ranges = source.episode_ranges()
+    index, episode = episode_start_frames(ranges, per_episode, within)
     episode_end = np.array([ranges[e][1] for e in episode])
     goal = goal_index(index, episode_end, horizon)
     labels = [task_label(t) for t in source.tasks(index)]
