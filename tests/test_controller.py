@@ -290,6 +290,30 @@ def test_wrist_encoder_learns_through_the_last_frames_only_when_asked(robot_demo
     assert policy.wrist_encoder.project.weight.grad.abs().sum() > 0
 
 
+def test_wrist_images_are_shifted_in_training_only(robot_demos_root, planner_checkpoint):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), wrist_random_shift_px=2)
+    batch = training_batch(policy, robot_demos_root, batch_size=3)
+    seen = []
+    hook = policy.wrist_encoder.register_forward_pre_hook(lambda module, args: seen.append(args[0].detach()))
+    try:
+        policy.train()
+        policy(batch)
+        shifted = torch.cat(seen)
+        seen.clear()
+        policy.eval()
+        with torch.no_grad():
+            policy(batch)
+        plain = torch.cat(seen)
+    finally:
+        hook.remove()
+    original = batch["observation.images.wrist"].flatten(0, 1)
+    assert torch.equal(plain.sort(0).values, original.sort(0).values)  # eval: the images as they are
+    assert shifted.shape == original.shape and not torch.equal(shifted.sort(0).values, original.sort(0).values)
+    with pytest.raises(ValueError, match="wrist_random_shift_px must be >= 0"):
+        MimicPlayConfig(wrist_random_shift_px=-1)
+
+
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)

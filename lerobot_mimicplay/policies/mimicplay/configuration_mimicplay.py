@@ -118,6 +118,9 @@ class MimicPlayConfig(PreTrainedConfig):
     # is most of a training step on a CPU, so 2 of 10 makes a step about twice as fast. null: all
     # frames (the paper). Every window position is still supervised (docs/policies.md).
     wrist_grad_frames: int | None = None
+    # Training only: shift each window's wrist images by up to this many pixels (pad-and-crop, one
+    # shift per window; policies/common/augment.py). 0: none (the paper's text names none).
+    wrist_random_shift_px: int = 0
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656
@@ -203,6 +206,8 @@ class MimicPlayConfig(PreTrainedConfig):
                 f"wrist_grad_frames must be between 1 and context_length ({self.context_length}), or null for "
                 f"all frames; got {self.wrist_grad_frames}."
             )
+        if self.wrist_random_shift_px < 0:
+            raise ValueError(f"wrist_random_shift_px must be >= 0 (0: no shift), got {self.wrist_random_shift_px}.")
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
         if not self.head_hidden_dims:

@@ -27,6 +27,7 @@ from torch import Tensor, nn
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.utils.constants import ACTION
 from lerobot_mimicplay.hub import hub_is_offline, require_local_checkpoint
+from lerobot_mimicplay.policies.common.augment import random_shift
 from lerobot_mimicplay.policies.common.frames import DatasetFrames, sample_goal_indices
 from lerobot_mimicplay.policies.common.gmm import (
     GaussianMixtureHead,
@@ -329,10 +330,13 @@ class MimicPlayPolicy(PreTrainedPolicy):
         return (per_sample if reduction == "none" else loss), info
 
     def _wrist_window_features(self, wrist: Tensor) -> Tensor:
-        """Wrist features (B, T, F) of a window; with `wrist_grad_frames` = k only the last k frames
+        """Wrist features (B, T, F) of a window, shifted at random in training if
+        `wrist_random_shift_px` says so; with `wrist_grad_frames` = k only the last k frames
         carry gradient. Two encoder calls then normalise their BatchNorm batches separately (the
         no-gradient frames in train mode too), as ghost batches would."""
         b, t = wrist.shape[:2]
+        if self.training and self.config.wrist_random_shift_px:
+            wrist = random_shift(wrist, self.config.wrist_random_shift_px)
         k = self.config.wrist_grad_frames
         if k is None or k >= t or not torch.is_grad_enabled():
             return self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t))
