@@ -3,6 +3,7 @@
     python benchmarks/kitchen_study.py --methods mimicplay,mimicplay_0_human --seeds 0,1,2
     python benchmarks/kitchen_study.py --methods all --seeds 0 --recipe cpu
     python benchmarks/kitchen_study.py --methods mimicplay --seeds 0 --dry-run   # print the commands
+    python benchmarks/kitchen_study.py --render-only   # kitchen.md, .png, README table again from kitchen.json
 
 Every step is a real command (mimicplay-generate, lerobot-train, lerobot-eval), logged under
 WORK_DIR/logs. A finished step is not redone; an interrupted training resumes from its last
@@ -164,6 +165,18 @@ def reconcile_cell(
     return False
 
 
+def render_only(results_path: Path) -> None:
+    """The table, the chart and (for the default file) the README block again from the results
+    file, unchanged: for a change to how they are laid out, without rerunning a cell."""
+    if not results_path.is_file():
+        raise SystemExit(f"No results file at '{results_path}': a run of this script writes it after its first cell.")
+    results = StudyResults(results_path)
+    results.render()
+    if results_path.resolve() == RESULTS.resolve():
+        sync_readme(REPO / "README.md", results.table())
+    print(f"Rendered {results_path.with_suffix('.md')} and .png from {results_path}", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--methods", default="mimicplay", help=f"comma list or 'all' ({', '.join(study.METHODS)})")
@@ -180,7 +193,14 @@ def main(argv: list[str] | None = None) -> None:
         "--retrain-stale", action="store_true",
         help="set aside (WORK_DIR/stale/) and redo finished runs whose recipe changed, instead of stopping",
     )
+    parser.add_argument(
+        "--render-only", action="store_true",
+        help="rewrite kitchen.md, kitchen.png and the README's table from the results file as it is; run nothing",
+    )
     args = parser.parse_args(argv)
+    if args.render_only:
+        render_only(args.results)
+        return
 
     methods = study.parse_methods(args.methods)
     seeds = [int(s) for s in args.seeds.split(",")]

@@ -88,3 +88,20 @@ def test_the_readme_shows_what_the_committed_results_file_says():
     results_file = repo / "benchmarks" / "results" / "kitchen.json"
     expected = StudyResults(results_file).table() if results_file.exists() else NO_RESULTS
     assert block == expected, "README out of date: rerun `python benchmarks/kitchen_study.py` with the same --methods/--seeds"
+
+
+def test_table_columns_follow_the_task_registry_and_render_keeps_the_data(tmp_path):
+    path = tmp_path / "kitchen.json"
+    results = StudyResults(path)
+    tasks = ["unseen_hard", "task_2", "unseen_easy", "task_1", "unseen_medium", "task_3"]
+    results.add("mimicplay", 0, {task: [episode_outcome(1, 3)] for task in tasks})
+    results.write({"recipe": "cpu", "git_commit": "abc", "machine": "test"})
+    header = path.with_suffix(".md").read_text().split("| method | ", 1)[1].split("\n", 1)[0]
+    columns = [part.split(" Subgoal")[0] for part in header.split(" | ") if part.endswith("Subgoal")]
+    assert columns == ["task_1", "task_2", "task_3", "unseen_easy", "unseen_medium", "unseen_hard"]
+
+    before = path.read_text()
+    path.with_suffix(".md").write_text("stale")
+    StudyResults(path).render()  # what `kitchen_study.py --render-only` calls
+    assert path.read_text() == before  # the data and its meta (commit, machine) are not touched
+    assert "| mimicplay | " in path.with_suffix(".md").read_text()

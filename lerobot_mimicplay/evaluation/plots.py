@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_mimicplay.evaluation.figures import new_figure, save_figure
-from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL
+from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL, task_order
 
 # Fixed size, so the README can lay the picture out and tests can check it: 1200 x 800 px.
 BAR_CHART_SIZE_IN = (12.0, 8.0)
@@ -34,13 +34,6 @@ def load_summaries(summaries_or_json_path: dict[str, Any] | str | Path) -> dict[
     if not isinstance(data, dict) or not all(isinstance(cells, dict) for cells in data.values()):
         raise ValueError("Expected {method: {task: summary}} or a kitchen.json with a 'methods' entry.")
     return data
-
-
-def task_order(tasks: set[str]) -> list[str]:
-    """Trained tasks, then unseen ones (registry order), then any other name alphabetically."""
-    from lerobot_mimicplay.evaluation.study import ALL_TASKS
-
-    return [t for t in ALL_TASKS if t in tasks] + sorted(tasks - set(ALL_TASKS))
 
 
 def results_bar_chart(summaries_or_json_path: dict[str, Any] | str | Path, out_png: str | Path) -> Path:

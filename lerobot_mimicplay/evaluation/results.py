@@ -120,26 +120,39 @@ class StudyResults:
         tmp = self.path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(self.data, indent=2))
         tmp.replace(self.path)
+        self.render()
+
+    def render(self) -> None:
+        """kitchen.md and kitchen.png from the file's data as it is (also after a change to how the
+        table or the chart is laid out: `kitchen_study.py --render-only`)."""
         self.path.with_suffix(".md").write_text("# Kitchen study results\n\n" + self.table())
         self._write_bar_chart()
 
     def _write_bar_chart(self) -> None:
         """kitchen.png beside the json; only a warning without matplotlib, so the study goes on."""
-        if not self.data["methods"]:
+        methods = self.data.get("methods") or self.summaries()
+        if not methods:
             return
         from lerobot_mimicplay.evaluation.figures import FigureDependencyError
         from lerobot_mimicplay.evaluation.plots import results_bar_chart
 
         try:
-            results_bar_chart(self.data["methods"], self.path.with_suffix(".png"))
+            results_bar_chart(methods, self.path.with_suffix(".png"))
         except FigureDependencyError as err:  # its message names the extra to install
             logger.warning("%s not written: %s", self.path.with_suffix(".png"), err)
+
+
+def task_order(tasks: set[str]) -> list[str]:
+    """Trained tasks, then unseen ones (registry order), then any other name alphabetically."""
+    from lerobot_mimicplay.evaluation.study import ALL_TASKS
+
+    return [t for t in ALL_TASKS if t in tasks] + sorted(tasks - set(ALL_TASKS))
 
 
 def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any], pending: list[str] | None = None) -> str:
     """Paper layout: one row per method, Subgoal / Long horizon columns per task, mean ± std; then
     the methods with no finished cell yet."""
-    tasks = sorted({task for cells in methods.values() for task in cells})
+    tasks = task_order({task for cells in methods.values() for task in cells})
     header = "| method | " + " | ".join(f"{t} Subgoal | {t} Long horizon" for t in tasks) + " |"
     rule = "|---|" + "---|---|" * len(tasks)
     rows = []
