@@ -1,0 +1,95 @@
+"""Per-step trace of one `mimicplay` evaluation episode: where the prompt is, where the effector is,
+what the controller commands and how sure its mixture is of opening the gripper.
+
+The episode logs say which subgoals an episode reached; the trace says what happened between them
+(e.g. the arm stuck against a handle with the gripper closed, while the prompt has moved on). It
+wraps the policy's `select_action` and its mode picking while `lerobot-eval` runs in-process, and
+records env 0 only, so run it with one env (`--eval.batch_size=1`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from lerobot_mimicplay.policies.common.gmm import MixtureParams
+
+GRIPPER_DIM = -1  # the action's last entry: +1 open, -1 closed (MIN_MAX normalisation keeps [-1, 1])
+
+
+def gripper_open_probability(params: MixtureParams, dim: int = GRIPPER_DIM) -> Tensor:
+    """P(gripper command > 0) under each mixture (B,): sum_k w_k * Phi(mu_k / sigma_k)."""
+    weights = torch.softmax(params.logits.float(), dim=-1)
+    mean, std = params.means[..., dim].float(), params.stds[..., dim].float()
+    above_zero = 0.5 * (1 + torch.erf(mean / (std * math.sqrt(2))))
+    return (weights * above_zero).sum(-1)
+
+
+@contextmanager
+def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
+    """While active, every `MimicPlayPolicy.select_action` appends one row for env 0 to `rows`."""
+    from lerobot_mimicplay.policies.mimicplay import modeling_mimicplay as modeling
+
+    policy_class = modeling.MimicPlayPolicy
+    original_select, original_mode, original_sample = (
+        policy_class.select_action, modeling.mixture_most_likely_mean, modeling.mixture_sample
+    )
+    last: dict[str, MixtureParams] = {}
+
+    def remember(pick):
+        def wrapped(params: MixtureParams) -> Tensor:
+            last["params"] = params
+            return pick(params)
+        return wrapped
+
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        action = original_select(self, batch, **kwargs)
+        progress = self.prompt_progress(0)
+        params = last["params"]
+        rows.append({
+            "step": len(rows),
+            "prompt_progress": progress.progress,
+            "goal_frame": progress.history[-1],
+            "effector": batch[self.config.effector_key][0].tolist(),
+            "action": action[0].tolist(),
+            "gripper_open_probability": float(gripper_open_probability(params)[0]),
+            "heaviest_mode_weight": float(torch.softmax(params.logits[0].float(), -1).max()),
+        })
+        return action
+
+    policy_class.select_action = select_action
+    modeling.mixture_most_likely_mean = remember(original_mode)
+    modeling.mixture_sample = remember(original_sample)
+    try:
+        yield
+    finally:
+        policy_class.select_action = original_select
+        modeling.mixture_most_likely_mean, modeling.mixture_sample = original_mode, original_sample
+
+
+def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 10) -> str:
+    """Markdown: every `every` steps the prompt progress and goal frame, the effector (m), how far it
+    moved in the next `moved_over` steps (cm), the gripper command and P(open)."""
+    if not rows:
+        raise ValueError("The trace is empty: did lerobot-eval run a mimicplay policy?")
+    effector = np.array([row["effector"] for row in rows])
+    lines = [
+        f"| step | prompt progress | goal frame | effector xyz (m) | moved in next {moved_over} steps (cm) "
+        "| gripper command | P(open) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for row in rows[::every]:
+        t = row["step"]
+        moved = 100 * np.linalg.norm(effector[min(t + moved_over, len(rows) - 1)] - effector[t])
+        xyz = ", ".join(f"{v:.3f}" for v in row["effector"])
+        lines.append(
+            f"| {t} | {row['prompt_progress']} | {row['goal_frame']} | {xyz} | {moved:.1f} "
+            f"| {row['action'][GRIPPER_DIM]:+.2f} | {row['gripper_open_probability']:.2f} |"
+        )
+    return "\n".join(lines) + "\n"

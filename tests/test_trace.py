@@ -1,0 +1,77 @@
+"""The per-step rollout trace (evaluation/trace.py, benchmarks/rollout_trace.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from policy_data import (  # noqa: F401  (fixtures)
+    human_play_root,
+    planner_checkpoint,
+    make_prompts,
+    robot_demos_root,
+    single_thread_torch,
+    tiny_controller_policy,
+)
+
+from lerobot_mimicplay.evaluation.trace import gripper_open_probability, trace_table
+from lerobot_mimicplay.policies.common.gmm import MixtureParams
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_gripper_open_probability_weighs_each_mode():
+    # Two modes: one sure the gripper opens (mean +1, tiny std), one sure it closes; weights 0.25 / 0.75.
+    logits = torch.log(torch.tensor([[0.25, 0.75]]))
+    means = torch.tensor([[[0.0, 1.0], [0.0, -1.0]]])
+    stds = torch.full((1, 2, 2), 1e-3)
+    assert gripper_open_probability(MixtureParams(logits, means, stds)).item() == pytest.approx(0.25, abs=1e-6)
+    # A mode centred on 0 is half open.
+    centred = MixtureParams(torch.zeros(1, 1), torch.zeros(1, 1, 2), torch.ones(1, 1, 2))
+    assert gripper_open_probability(centred).item() == pytest.approx(0.5)
+
+
+def test_trace_table_reports_motion_and_refuses_an_empty_trace():
+    rows = [{"step": t, "prompt_progress": t, "goal_frame": t + 5, "effector": [0.01 * t, 0.0, 1.0],
+             "action": [0.0] * 6 + [-1.0], "gripper_open_probability": 0.1, "heaviest_mode_weight": 0.9}
+            for t in range(30)]
+    table = trace_table(rows, every=10, moved_over=10)
+    assert "| 0 | 0 | 5 | 0.000, 0.000, 1.000 | 10.0 | -1.00 | 0.10 |" in table
+    assert "| 20 | 20 | 25 |" in table and len(table.strip().splitlines()) == 2 + 3
+    with pytest.raises(ValueError, match="trace is empty"):
+        trace_table([])
+
+
+def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root, planner_checkpoint, tmp_path):
+    from lerobot_mimicplay.envs.tasks import TASKS
+
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))
+    folder = tmp_path / "pretrained_model"
+    policy.save_pretrained(folder)
+    stats = LeRobotDataset("local/robot_demos", root=robot_demos_root).meta.stats
+    for pipeline in make_pre_post_processors(policy.config, dataset_stats=stats):
+        pipeline.save_pretrained(folder)
+
+    # The env gives its task description as the task string: a synthetic prompt video carrying it.
+    prompts_root = make_prompts(tmp_path / "prompts", episodes=1, tasks=(TASKS["task_2"].description,))
+    spec = importlib.util.spec_from_file_location("rollout_trace", REPO / "benchmarks" / "rollout_trace.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = tmp_path / "trace.json"
+    script.main(["--policy", str(folder), "--task", "task_2", "--seed", "100000", "--prompts", str(prompts_root),
+                 "--image-size", "32", "--episode-length", "6", "--every", "2", "--out", str(out)])
+    trace = json.loads(out.read_text())
+    assert trace["outcome"]["task"] == "task_2" and trace["outcome"]["steps"] == 6
+    assert [row["step"] for row in trace["steps"]] == list(range(6))
+    for row in trace["steps"]:
+        assert 0 <= row["gripper_open_probability"] <= 1 and len(row["action"]) == 7 and len(row["effector"]) == 3
+        assert row["goal_frame"] >= row["prompt_progress"]
+    with pytest.raises(SystemExit, match="No checkpoint at"):
+        script.main(["--policy", str(tmp_path / "missing"), "--prompts", str(prompts_root), "--out", str(out)])
