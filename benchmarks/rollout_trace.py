@@ -29,6 +29,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--prompts", type=Path, required=True, help="prompt dataset (PROMPTS/robot or PROMPTS/human)")
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--episode-length", type=int, default=1200)
+    parser.add_argument("--action-selection", choices=("mode", "sampled_mode", "sample"),
+                        help="override the checkpoint's policy.action_selection")
     parser.add_argument("--every", type=int, default=50, help="print one row per this many steps")
     parser.add_argument("--out", type=Path, required=True, help="JSON: the per-step rows and the episode outcome")
     args = parser.parse_args(argv)
@@ -47,6 +49,8 @@ def main(argv: list[str] | None = None) -> None:
             "--eval.n_episodes=1", "--eval.batch_size=1", "--eval.use_async_envs=false", f"--seed={args.seed}",
             f"--output_dir={Path(scratch) / 'eval'}", f"--policy.prompt_dataset_root={args.prompts}",
         ]
+        if args.action_selection:
+            eval_argv.append(f"--policy.action_selection={args.action_selection}")
         rows: list[dict] = []
         saved_argv, sys.argv = sys.argv, eval_argv
         try:
@@ -57,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
         (outcome,) = read_episode_records(episodes)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"policy": str(args.policy), "task": args.task, "seed": args.seed,
-                                    "outcome": outcome, "steps": rows}, indent=1))
+                                    "action_selection": args.action_selection or "checkpoint's", "outcome": outcome, "steps": rows}, indent=1))
     print(f"{args.task}, env seed {args.seed}: subgoals reached {outcome.get('achieved_any', outcome['completed_subgoals'])}\n")
     print(trace_table(rows, every=args.every))
     print(f"Every step: {args.out}")

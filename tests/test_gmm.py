@@ -14,6 +14,7 @@ from lerobot_mimicplay.policies.common.gmm import (
     mixture_log_prob,
     mixture_most_likely_mean,
     mixture_sample,
+    mixture_sampled_mode_mean,
 )
 
 
@@ -93,6 +94,18 @@ def test_sampling_follows_the_mixture():
     samples = mixture_sample(params, torch.Generator().manual_seed(0))
     assert samples.shape == (20000, 1)
     assert abs((samples > 0).float().mean().item() - 0.75) < 0.02
+
+
+def test_sampled_mode_mean_takes_each_mode_by_its_weight_without_noise():
+    params = MixtureParams(
+        logits=torch.log(torch.tensor([0.25, 0.75])).expand(20000, 2),
+        means=torch.tensor([[-5.0], [5.0]]).expand(20000, 2, 1),
+        stds=torch.full((20000, 2, 1), 0.1),
+    )
+    picked = mixture_sampled_mode_mean(params, torch.Generator().manual_seed(0))
+    assert picked.shape == (20000, 1)
+    assert set(picked.unique().tolist()) == {-5.0, 5.0}  # exactly a mode's mean: no Gaussian noise
+    assert abs((picked > 0).float().mean().item() - 0.75) < 0.02
 
 
 def test_training_the_head_fits_a_bimodal_target():

@@ -66,9 +66,11 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
     spec.loader.exec_module(script)
     out = tmp_path / "trace.json"
     script.main(["--policy", str(folder), "--task", "task_2", "--seed", "100000", "--prompts", str(prompts_root),
-                 "--image-size", "32", "--episode-length", "6", "--every", "2", "--out", str(out)])
+                 "--image-size", "32", "--episode-length", "6", "--every", "2", "--action-selection", "sampled_mode",
+                 "--out", str(out)])
     trace = json.loads(out.read_text())
     assert trace["outcome"]["task"] == "task_2" and trace["outcome"]["steps"] == 6
+    assert trace["action_selection"] == "sampled_mode"
     assert [row["step"] for row in trace["steps"]] == list(range(6))
     for row in trace["steps"]:
         assert 0 <= row["gripper_open_probability"] <= 1 and len(row["action"]) == 7 and len(row["effector"]) == 3

@@ -37,9 +37,8 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
     from lerobot_mimicplay.policies.mimicplay import modeling_mimicplay as modeling
 
     policy_class = modeling.MimicPlayPolicy
-    original_select, original_mode, original_sample = (
-        policy_class.select_action, modeling.mixture_most_likely_mean, modeling.mixture_sample
-    )
+    pickers = ("mixture_most_likely_mean", "mixture_sampled_mode_mean", "mixture_sample")
+    original_select, originals = policy_class.select_action, {name: getattr(modeling, name) for name in pickers}
     last: dict[str, MixtureParams] = {}
 
     def remember(pick):
@@ -64,13 +63,14 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
         return action
 
     policy_class.select_action = select_action
-    modeling.mixture_most_likely_mean = remember(original_mode)
-    modeling.mixture_sample = remember(original_sample)
+    for name, pick in originals.items():
+        setattr(modeling, name, remember(pick))
     try:
         yield
     finally:
         policy_class.select_action = original_select
-        modeling.mixture_most_likely_mean, modeling.mixture_sample = original_mode, original_sample
+        for name, pick in originals.items():
+            setattr(modeling, name, pick)
 
 
 def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 10) -> str:

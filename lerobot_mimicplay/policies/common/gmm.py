@@ -95,21 +95,32 @@ def mixture_log_prob(params: MixtureParams, target: Tensor, mask: Tensor | None 
     return torch.logsumexp(F.log_softmax(params.logits, dim=-1) + component, dim=-1)
 
 
+def _mode_mean_std(params: MixtureParams, mode: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean and std (..., D) of mode `mode` (...) of each mixture."""
+    index = mode[..., None, None].expand(*mode.shape, 1, params.means.shape[-1])
+    return params.means.gather(-2, index).squeeze(-2), params.stds.gather(-2, index).squeeze(-2)
+
+
 def mixture_most_likely_mean(params: MixtureParams) -> Tensor:
     """The mean of the heaviest mode: a deterministic point estimate that stays on one mode
     (the mixture mean would average modes, which is exactly what the GMM is there to avoid)."""
-    best = params.logits.argmax(dim=-1)
-    index = best[..., None, None].expand(*best.shape, 1, params.means.shape[-1])
-    return params.means.gather(-2, index).squeeze(-2)
+    return _mode_mean_std(params, params.logits.argmax(dim=-1))[0]
+
+
+def sample_modes(params: MixtureParams, generator: torch.Generator | None = None) -> Tensor:
+    """One mode index per mixture (...), drawn by the modes' weights."""
+    probs = F.softmax(params.logits.float(), dim=-1)
+    return torch.multinomial(probs.reshape(-1, params.num_modes), 1, generator=generator).view(probs.shape[:-1])
+
+
+def mixture_sampled_mode_mean(params: MixtureParams, generator: torch.Generator | None = None) -> Tensor:
+    """The mean of a mode drawn by its weight (robomimic's low-noise GMM evaluation): a mode the
+    mixture gives 30% is taken 30% of the time instead of never, without the Gaussian's noise."""
+    return _mode_mean_std(params, sample_modes(params, generator))[0]
 
 
 def mixture_sample(params: MixtureParams, generator: torch.Generator | None = None) -> Tensor:
     """One sample per mixture: pick a mode by its weight, then sample that Gaussian."""
-    probs = F.softmax(params.logits, dim=-1)
-    flat = probs.reshape(-1, params.num_modes)
-    mode = torch.multinomial(flat, 1, generator=generator).view(probs.shape[:-1])
-    index = mode[..., None, None].expand(*mode.shape, 1, params.means.shape[-1])
-    mean = params.means.gather(-2, index).squeeze(-2)
-    std = params.stds.gather(-2, index).squeeze(-2)
+    mean, std = _mode_mean_std(params, sample_modes(params, generator))
     noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
     return mean + std * noise

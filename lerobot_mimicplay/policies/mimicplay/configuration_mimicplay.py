@@ -35,7 +35,7 @@ from lerobot_mimicplay.constants import (
 
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
-ACTION_SELECTION = ("mode", "sample")
+ACTION_SELECTION = ("mode", "sampled_mode", "sample")
 
 
 EFFECTOR_DIM = 3
@@ -129,7 +129,9 @@ class MimicPlayConfig(PreTrainedConfig):
     gmm_modes: int = 5
     gmm_min_std: float = 0.01
     gmm_std_activation: str = "softplus"
-    action_selection: str = "mode"  # "mode": mean of the heaviest mode (deterministic); "sample"
+    # "mode": mean of the heaviest mode (deterministic); "sampled_mode": mean of a mode drawn by its
+    # weight (robomimic's low-noise GMM evaluation); "sample": a draw from the mixture.
+    action_selection: str = "mode"
 
     # How the frozen planner's image features are reused during training (docs/policies.md):
     # "cache": per dataset frame, kept across steps; "batch": once per unique frame of a batch;

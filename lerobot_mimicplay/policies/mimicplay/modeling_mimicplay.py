@@ -34,6 +34,7 @@ from lerobot_mimicplay.policies.common.gmm import (
     mixture_log_prob,
     mixture_most_likely_mean,
     mixture_sample,
+    mixture_sampled_mode_mean,
 )
 from lerobot_mimicplay.policies.common.vision import ImageEncoder, inference_copy
 from lerobot_mimicplay.policies.common.bf16_inference import Bf16Copy, GroupedEncoders, can_group, resolve_acceleration
@@ -554,6 +555,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         params = self.action_head(self.head(hidden))
         if cfg.action_selection == "sample":
             return mixture_sample(params)
+        if cfg.action_selection == "sampled_mode":
+            return mixture_sampled_mode_mean(params)
         return mixture_most_likely_mean(params)
 
     @torch.no_grad()
