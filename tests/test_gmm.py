@@ -85,23 +85,24 @@ def test_most_likely_mean_picks_the_heaviest_mode():
     assert torch.equal(mixture_most_likely_mean(params), means[:, 1])
 
 
-def test_sampling_follows_the_mixture():
-    params = MixtureParams(
+def _two_modes_weighted_quarter_and_three_quarters() -> MixtureParams:
+    """20000 copies of a 1-d mixture: mean -5 with weight 0.25, mean +5 with weight 0.75."""
+    return MixtureParams(
         logits=torch.log(torch.tensor([0.25, 0.75])).expand(20000, 2),
         means=torch.tensor([[-5.0], [5.0]]).expand(20000, 2, 1),
         stds=torch.full((20000, 2, 1), 0.1),
     )
+
+
+def test_sampling_follows_the_mixture():
+    params = _two_modes_weighted_quarter_and_three_quarters()
     samples = mixture_sample(params, torch.Generator().manual_seed(0))
     assert samples.shape == (20000, 1)
     assert abs((samples > 0).float().mean().item() - 0.75) < 0.02
 
 
 def test_sampled_mode_mean_takes_each_mode_by_its_weight_without_noise():
-    params = MixtureParams(
-        logits=torch.log(torch.tensor([0.25, 0.75])).expand(20000, 2),
-        means=torch.tensor([[-5.0], [5.0]]).expand(20000, 2, 1),
-        stds=torch.full((20000, 2, 1), 0.1),
-    )
+    params = _two_modes_weighted_quarter_and_three_quarters()
     picked = mixture_sampled_mode_mean(params, torch.Generator().manual_seed(0))
     assert picked.shape == (20000, 1)
     assert set(picked.unique().tolist()) == {-5.0, 5.0}  # exactly a mode's mean: no Gaussian noise
