@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
         (outcome,) = read_episode_records(episodes)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"policy": str(args.policy), "task": args.task, "seed": args.seed,
-                                    "action_selection": args.action_selection or "checkpoint's", "outcome": outcome, "steps": rows}, indent=1))
+                                    "action_selection": args.action_selection or "checkpoint's", "outcome": outcome, "steps": rows}))
     print(f"{args.task}, env seed {args.seed}: subgoals reached {outcome.get('achieved_any', outcome['completed_subgoals'])}\n")
     print(trace_table(rows, every=args.every))
     print(f"Every step: {args.out}")

@@ -31,6 +31,11 @@ def gripper_open_probability(params: MixtureParams, dim: int = GRIPPER_DIM) -> T
     return (weights * above_zero).sum(-1)
 
 
+def _rounded(values: Tensor, digits: int = 4) -> list[float]:
+    """A 0.1 mm / 1e-4 grid is finer than anything the trace is read for, and keeps files small."""
+    return [round(float(v), digits) for v in values]
+
+
 @contextmanager
 def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
     """While active, every `MimicPlayPolicy.select_action` appends one row for env 0 to `rows`."""
@@ -55,10 +60,10 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
             "step": len(rows),
             "prompt_progress": progress.progress,
             "goal_frame": progress.history[-1],
-            "effector": batch[self.config.effector_key][0].tolist(),
-            "action": action[0].tolist(),
-            "gripper_open_probability": float(gripper_open_probability(params)[0]),
-            "heaviest_mode_weight": float(torch.softmax(params.logits[0].float(), -1).max()),
+            "effector": _rounded(batch[self.config.effector_key][0]),
+            "action": _rounded(action[0]),
+            "gripper_open_probability": round(float(gripper_open_probability(params)[0]), 4),
+            "heaviest_mode_weight": round(float(torch.softmax(params.logits[0].float(), -1).max()), 4),
         })
         return action
 
