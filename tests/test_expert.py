@@ -9,8 +9,14 @@ from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv  # first: pic
 
 import mujoco  # noqa: E402
 
-from lerobot_mimicplay.datagen.expert import ScriptedExpert, run_expert_episode  # noqa: E402
-from lerobot_mimicplay.datagen.waypoints import PLANNERS, KitchenGeometry, jitter_plan, plan_subgoal  # noqa: E402
+from lerobot_mimicplay.datagen.expert import ExpertConfig, ScriptedExpert, run_expert_episode  # noqa: E402
+from lerobot_mimicplay.datagen.waypoints import (  # noqa: E402
+    GRIPPER_OPEN,
+    PLANNERS,
+    KitchenGeometry,
+    jitter_plan,
+    plan_subgoal,
+)
 from lerobot_mimicplay.envs import scene as kitchen_scene  # noqa: E402
 from lerobot_mimicplay.envs.tasks import SUBGOALS, TASK_NAMES, get_task  # noqa: E402
 
@@ -105,3 +111,39 @@ def test_demos_are_reproducible_per_seed_and_differ_across_seeds(envs):
     np.testing.assert_array_equal(first, again)
     assert np.abs(first - other).mean() > 0.01
     assert np.all(np.abs(first) <= 1.0)
+
+
+def test_recovery_pushes_move_the_arm_while_the_recorded_action_stays_the_experts(envs):
+    env = envs["task_2"]
+    env.reset(seed=3)
+    expert = ScriptedExpert(env, seed=3, config=ExpertConfig(perturbation_rate_hz=2.0))
+    pushed = 0
+    for _ in range(300):
+        action = expert.act()
+        executed = expert.executed(action)
+        if not np.array_equal(action, executed):
+            pushed += 1
+            assert np.allclose(executed[3:], action[3:])  # rotation and gripper are the expert's
+            assert np.linalg.norm(executed[:3]) == pytest.approx(0.3)
+            assert action[6] == GRIPPER_OPEN  # never while holding something
+        env.step(executed)
+    assert pushed >= 10
+    # The expert comes back from its pushes: a pushed demo still completes the task in order.
+    result = run_expert_episode(env, seed=7, config=ExpertConfig(perturbation_rate_hz=1.0))
+    assert result["is_success"], result["completed_subgoals"]
+
+
+def test_without_pushes_nothing_changes_and_bad_push_settings_are_refused(envs):
+    from lerobot_mimicplay.datagen.robot_demos import RobotDemoSettings
+
+    env = envs["task_2"]
+    env.reset(seed=1)
+    expert = ScriptedExpert(env, seed=1)
+    action = expert.act()
+    assert expert.executed(action) is action
+    # Datasets and shard caches made before pushes existed keep matching.
+    assert not any(k.startswith("perturbation_") for k in RobotDemoSettings().identity()["expert"])
+    pushed_identity = RobotDemoSettings(expert={"perturbation_rate_hz": 1.0}).identity()["expert"]
+    assert pushed_identity["perturbation_rate_hz"] == 1.0
+    with pytest.raises(ValueError, match="perturbation_speed in"):
+        ExpertConfig(perturbation_rate_hz=1.0, perturbation_speed=1.5)

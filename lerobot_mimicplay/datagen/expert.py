@@ -6,6 +6,12 @@ lot, follows them with speed-limited steps of the controller target, and re-plan
 without the subgoal counted (up to `max_attempts`). Diversity between demos comes from the randomised
 initial state, jittered free-space waypoints and speeds, and Gaussian action noise.
 
+Optional recovery pushes (`perturbation_rate_hz` > 0, DART's idea): now and then, with the gripper
+open and the next waypoint still more than `perturbation_min_distance_m` away, the executed translation is replaced by a push in a random direction for a few
+steps, while the recorded action stays what the expert commands from the state it is pushed into.
+A scripted expert otherwise reaches the same grasp point every time, so a policy that is a few
+centimetres off has never seen how to come back; the pushes show it.
+
 It reads privileged simulator state (object poses, the controller target); that is fine for a
 demonstrator and is never part of the recorded observation.
 """
@@ -40,6 +46,17 @@ class ExpertConfig:
     max_rotation_speed_rad_s: float = 1.2
     max_steps_per_waypoint: int = 40  # beyond the waypoint's travel time at its speed
     max_attempts: int = 3
+    perturbation_rate_hz: float = 0.0  # expected pushes per second of free-space motion; 0: none
+    perturbation_steps: int = 10  # steps one push lasts
+    perturbation_speed: float = 0.3  # |translation| of the push in the unit action (0.3: 6 mm/step)
+    perturbation_min_distance_m: float = 0.05  # no push this close to the next waypoint (contact)
+
+    def __post_init__(self) -> None:
+        if self.perturbation_rate_hz < 0 or self.perturbation_steps < 1 or not 0 < self.perturbation_speed <= 1:
+            raise ValueError(
+                "perturbation_rate_hz must be >= 0, perturbation_steps >= 1 and perturbation_speed in (0, 1]; got "
+                f"{self.perturbation_rate_hz}, {self.perturbation_steps}, {self.perturbation_speed}."
+            )
 
 
 class ScriptedExpert:
@@ -49,6 +66,8 @@ class ScriptedExpert:
         self.env = env
         self.config = config or ExpertConfig()
         self.rng = np.random.default_rng(seed)
+        # A stream of its own, so demos without pushes stay identical to those made before pushes existed.
+        self.push_rng = np.random.default_rng([0 if seed is None else seed, 1])
         self.reset()
 
     def reset(self) -> None:
@@ -60,6 +79,9 @@ class ScriptedExpert:
         self._attempts = 0
         self._gripper = GRIPPER_OPEN
         self.gave_up = False
+        self._push_left = 0
+        self._push = np.zeros(3)
+        self._step_budget = 0
 
     # --- planning ------------------------------------------------------------------------------
     @property
@@ -112,6 +134,39 @@ class ScriptedExpert:
                 return self._hold()
             self._new_plan(nxt)
         return self._track(self.current_waypoint)
+
+    def executed(self, action: np.ndarray) -> np.ndarray:
+        """The action to send to the env for the recorded `action` (the expert's own): `action`
+        itself, or during a recovery push the push's translation with the action's rotation and
+        gripper."""
+        cfg = self.config
+        if cfg.perturbation_rate_hz <= 0:
+            return action
+        waypoint = self.current_waypoint
+        pushable = (
+            not self.gave_up
+            and waypoint is not None
+            and waypoint.gripper == GRIPPER_OPEN
+            and np.linalg.norm(waypoint.pos - self.env.tcp_pose()[0]) > cfg.perturbation_min_distance_m
+        )
+        if not pushable:
+            self._push_left = 0
+            return action
+        if self._push_left == 0 and self.push_rng.random() < cfg.perturbation_rate_hz / CONTROL_HZ:
+            direction = self.push_rng.normal(size=3)
+            self._push = direction / np.linalg.norm(direction) * cfg.perturbation_speed
+            self._push_left = cfg.perturbation_steps
+        if self._push_left == 0:
+            return action
+        self._push_left -= 1
+        self._step_budget += 1  # a pushed step does not count against the waypoint's time
+        pushed = action.copy()
+        pushed[:3] = self._push
+        return pushed
+
+    @property
+    def pushing(self) -> bool:
+        return self._push_left > 0
 
     def _hold(self) -> np.ndarray:
         action = np.zeros(7)
@@ -166,7 +221,8 @@ def run_expert_episode(
 ) -> dict:
     """Reset `env` with `seed`, let the expert act until success, give-up or the step limit.
 
-    `on_step(obs, action, info)` is called with the observation the action was chosen from.
+    `on_step(obs, action, info)` is called with the observation the action was chosen from and the
+    expert's action (what a demo records; during a recovery push the env gets the push instead).
     Returns a summary: success, completed subgoals, the step each was completed at, length.
     """
     obs, info = env.reset(seed=seed)
@@ -178,7 +234,7 @@ def run_expert_episode(
         action = expert.act()
         if on_step is not None:
             on_step(obs, action, info)
-        obs, _, terminated, truncated, info = env.step(action)
+        obs, _, terminated, truncated, info = env.step(expert.executed(action))
         steps += 1
     return {
         "seed": seed,

@@ -92,7 +92,12 @@ class RobotDemoSettings:
     def identity(self) -> dict[str, Any]:
         from lerobot_mimicplay.datagen.expert import ExpertConfig
 
-        return jsonable({**asdict(self), "expert": asdict(ExpertConfig(**self.expert)), "generator_version": GENERATOR_VERSION})
+        expert = asdict(ExpertConfig(**self.expert))
+        if expert["perturbation_rate_hz"] == 0:
+            # Without pushes the demos are those made before pushes existed: keep their identity, so
+            # finished datasets and shard caches still match.
+            expert = {k: v for k, v in expert.items() if not k.startswith("perturbation_")}
+        return jsonable({**asdict(self), "expert": expert, "generator_version": GENERATOR_VERSION})
 
 
 @dataclass(frozen=True)

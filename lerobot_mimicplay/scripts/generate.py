@@ -44,6 +44,11 @@ def add_robot_demo_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-steps", type=int, default=1200, help="step limit of one expert attempt (20 Hz)")
     parser.add_argument("--max-attempts", type=int, default=20, help="seeds tried per episode before giving up")
     parser.add_argument(
+        "--recovery-pushes-hz", type=float, default=0.0,
+        help="expected recovery pushes per second of approach (datagen/expert.py; recorded actions stay the "
+        "expert's): demos that show how to come back from a few cm off. 0: none",
+    )
+    parser.add_argument(
         "--no-videos", action="store_true", help="store PNG frames instead of MP4 video (faster to read, larger)"
     )
     parser.add_argument(
@@ -65,6 +70,7 @@ def run_robot_demos(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         max_attempts=args.max_attempts,
         use_videos=not args.no_videos,
+        expert={"perturbation_rate_hz": args.recovery_pushes_hz} if args.recovery_pushes_hz else {},
     )
     try:
         summary = generate_robot_demos(
