@@ -2,6 +2,7 @@
 
     python benchmarks/expert_success.py --seeds 100            # all tasks, seeds 0..99
     python benchmarks/expert_success.py --tasks task_1 --seeds 10 --workers 2
+    python benchmarks/expert_success.py --tasks task_1,task_2,task_3 --seeds 20 --recovery-pushes-hz 0.5
 
 Prints, per task, the paper's two metrics for the expert: Subgoal (first subgoal done) and Long
 horizon (all subgoals in order), plus mean episode length and which subgoal the failures stopped at.
@@ -18,15 +19,15 @@ from collections import Counter
 from lerobot_mimicplay.envs.tasks import TASK_NAMES, get_task, parse_task_list
 
 
-def _run(job: tuple[str, int, int]) -> dict:
-    from lerobot_mimicplay.datagen.expert import run_expert_episode
+def _run(job: tuple[str, int, int, float]) -> dict:
+    from lerobot_mimicplay.datagen.expert import ExpertConfig, run_expert_episode
     from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
 
-    task, seed, episode_length = job
+    task, seed, episode_length, pushes_hz = job
     env = _ENVS.get(task)
     if env is None:
         env = _ENVS[task] = MimicPlayKitchenEnv(task, obs_type="agent_pos", episode_length=episode_length)
-    result = run_expert_episode(env, seed=seed)
+    result = run_expert_episode(env, seed=seed, config=ExpertConfig(perturbation_rate_hz=pushes_hz))
     result.pop("final_observation")
     result.pop("final_info")
     return result
@@ -42,9 +43,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--start-seed", type=int, default=0)
     parser.add_argument("--episode-length", type=int, default=1200, help="step limit per episode (20 Hz)")
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--recovery-pushes-hz", type=float, default=0.0,
+                        help="the expert's recovery pushes (datagen/expert.py), as in robot-demo generation")
     args = parser.parse_args(argv)
     tasks = parse_task_list(args.tasks)
-    jobs = [(task, args.start_seed + i, args.episode_length) for task in tasks for i in range(args.seeds)]
+    jobs = [(task, args.start_seed + i, args.episode_length, args.recovery_pushes_hz)
+            for task in tasks for i in range(args.seeds)]
 
     started = time.perf_counter()
     if args.workers > 1:
@@ -54,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         results = [_run(job) for job in jobs]
     elapsed = time.perf_counter() - started
 
-    print(f"Scripted expert, {args.seeds} seeds per task (from {args.start_seed}), limit {args.episode_length} steps")
+    print(f"Scripted expert, {args.seeds} seeds per task (from {args.start_seed}), limit {args.episode_length} steps, "
+          f"recovery pushes {args.recovery_pushes_hz} Hz")
     print(f"{'task':15s} {'subgoal':>8s} {'long-horizon':>13s} {'mean steps':>11s}  failures stopped at")
     for task in tasks:
         rows = [r for r in results if r["task"] == task]
