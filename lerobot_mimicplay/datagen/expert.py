@@ -164,10 +164,6 @@ class ScriptedExpert:
         pushed[:3] = self._push
         return pushed
 
-    @property
-    def pushing(self) -> bool:
-        return self._push_left > 0
-
     def _hold(self) -> np.ndarray:
         action = np.zeros(7)
         action[6] = self._gripper
