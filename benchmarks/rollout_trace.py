@@ -19,6 +19,7 @@ from pathlib import Path
 
 from lerobot_mimicplay.evaluation.study import read_episode_records
 from lerobot_mimicplay.evaluation.trace import trace_table, traced_policy
+from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import ACTION_SELECTION
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -29,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--prompts", type=Path, required=True, help="prompt dataset (PROMPTS/robot or PROMPTS/human)")
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--episode-length", type=int, default=1200)
-    parser.add_argument("--action-selection", choices=("mode", "sampled_mode", "sample"),
+    parser.add_argument("--action-selection", choices=ACTION_SELECTION,
                         help="override the checkpoint's policy.action_selection")
     parser.add_argument("--every", type=int, default=50, help="print one row per this many steps")
     parser.add_argument("--out", type=Path, required=True, help="JSON: the per-step rows and the episode outcome")

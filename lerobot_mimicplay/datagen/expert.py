@@ -7,8 +7,9 @@ without the subgoal counted (up to `max_attempts`). Diversity between demos come
 initial state, jittered free-space waypoints and speeds, and Gaussian action noise.
 
 Optional recovery pushes (`perturbation_rate_hz` > 0, DART's idea): now and then, with the gripper
-open and the next waypoint still more than `perturbation_min_distance_m` away, the executed translation is replaced by a push in a random direction for a few
-steps, while the recorded action stays what the expert commands from the state it is pushed into.
+open and the next waypoint still more than `perturbation_min_distance_m` away, the executed
+translation is replaced by a push in a random direction for a few steps, while the recorded action
+stays what the expert commands from the state it is pushed into.
 A scripted expert otherwise reaches the same grasp point every time, so a policy that is a few
 centimetres off has never seen how to come back; the pushes show it.
 
@@ -46,7 +47,7 @@ class ExpertConfig:
     max_rotation_speed_rad_s: float = 1.2
     max_steps_per_waypoint: int = 40  # beyond the waypoint's travel time at its speed
     max_attempts: int = 3
-    perturbation_rate_hz: float = 0.0  # expected pushes per second of free-space motion; 0: none
+    perturbation_rate_hz: float = 0.0  # expected pushes per second while a push is allowed; 0: none
     perturbation_steps: int = 10  # steps one push lasts
     perturbation_speed: float = 0.3  # |translation| of the push in the unit action (0.3: 6 mm/step)
     perturbation_min_distance_m: float = 0.05  # no push this close to the next waypoint (contact)
