@@ -2,7 +2,8 @@
 
 Runs the real `lerobot-eval` in this process, one env, one episode, and prints every 50 steps the
 prompt progress and goal frame, the effector position, how far it moved, the gripper command and
-the mixture's probability of opening the gripper; writes every step to --out.
+the mixture's probability of opening the gripper, and the objects moved so far; writes every
+step (object state included) to --out.
 
     python benchmarks/rollout_trace.py --policy RUN/controller/checkpoints/last/pretrained_model \
         --task task_1 --seed 100002 --prompts DATA/prompts/robot --out trace.json
@@ -18,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from lerobot_mimicplay.evaluation.study import read_episode_records
-from lerobot_mimicplay.evaluation.trace import trace_table, traced_policy
+from lerobot_mimicplay.evaluation.trace import trace_table, traced_env, traced_policy, with_objects
 from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import ACTION_SELECTION
 
 
@@ -53,12 +54,14 @@ def main(argv: list[str] | None = None) -> None:
         if args.action_selection:
             eval_argv.append(f"--policy.action_selection={args.action_selection}")
         rows: list[dict] = []
+        objects: list[dict] = []
         saved_argv, sys.argv = sys.argv, eval_argv
         try:
-            with traced_policy(rows):
+            with traced_policy(rows), traced_env(objects):
                 lerobot_eval()
         finally:
             sys.argv = saved_argv
+        rows = with_objects(rows, objects)
         (outcome,) = read_episode_records(episodes)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"policy": str(args.policy), "task": args.task, "seed": args.seed,

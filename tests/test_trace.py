@@ -17,7 +17,7 @@ from policy_data import (  # noqa: F401  (fixtures)
     tiny_controller_policy,
 )
 
-from lerobot_mimicplay.evaluation.trace import gripper_open_probability, trace_table
+from lerobot_mimicplay.evaluation.trace import gripper_open_probability, moved_objects, trace_table, with_objects
 from lerobot_mimicplay.policies.common.gmm import MixtureParams
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,6 +43,20 @@ def test_trace_table_reports_motion_and_refuses_an_empty_trace():
     assert "| 20 | 20 | 25 |" in table and len(table.strip().splitlines()) == 2 + 3
     with pytest.raises(ValueError, match="trace is empty"):
         trace_table([])
+
+
+def test_trace_table_lists_the_objects_moved_since_the_first_step():
+    start = {"microwave": -0.05, "light_switch": 0.0, "kettle_pos": [0.1, 0.6, 1.6]}
+    assert moved_objects(start, start) == "-"
+    later = {"microwave": -0.71, "light_switch": -0.005, "kettle_pos": [0.1, 0.9, 1.6]}
+    assert moved_objects(start, later) == "microwave -0.71, kettle_pos moved 0.30 m"
+    rows = [{"step": t, "prompt_progress": t, "goal_frame": t, "effector": [0.0, 0.0, 1.0], "action": [0.0] * 7,
+             "gripper_open_probability": 0.5, "heaviest_mode_weight": 1.0} for t in range(2)]
+    table = trace_table(with_objects(rows, [start, later]), every=1)
+    assert table.splitlines()[0].endswith("| objects moved |")
+    assert table.splitlines()[-1].endswith("| microwave -0.71, kettle_pos moved 0.30 m |")
+    with pytest.raises(ValueError, match="2 policy steps but 1 env steps"):
+        with_objects(rows, [start])
 
 
 def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root, planner_checkpoint, tmp_path):
@@ -75,5 +89,6 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
     for row in trace["steps"]:
         assert 0 <= row["gripper_open_probability"] <= 1 and len(row["action"]) == 7 and len(row["effector"]) == 3
         assert row["goal_frame"] >= row["prompt_progress"]
+        assert set(row["objects"]) >= {"microwave", "top_knob", "kettle_pos"} and len(row["objects"]["kettle_pos"]) == 3
     with pytest.raises(SystemExit, match="No checkpoint at"):
         script.main(["--policy", str(tmp_path / "missing"), "--prompts", str(prompts_root), "--out", str(out)])

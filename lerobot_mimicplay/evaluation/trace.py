@@ -1,10 +1,12 @@
 """Per-step trace of one `mimicplay` evaluation episode: where the prompt is, where the effector is,
-what the controller commands and how sure its mixture is of opening the gripper.
+what the controller commands, how sure its mixture is of opening the gripper, and what that step
+did to the objects (microwave door angle, knobs, kettle, ...).
 
 The episode logs say which subgoals an episode reached; the trace says what happened between them
 (e.g. the arm stuck against a handle with the gripper closed, while the prompt has moved on). It
-wraps the policy's `select_action` and its mode picking while `lerobot-eval` runs in-process, and
-records env 0 only, so run it with one env (`--eval.batch_size=1`).
+wraps the policy's `select_action` and its mode picking, and the kitchen env's `step`, while
+`lerobot-eval` runs in-process with one env (`--eval.batch_size=1 --eval.use_async_envs=false`):
+it records env 0 only.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import asdict
 from typing import Any
 
 import numpy as np
@@ -34,6 +37,32 @@ def gripper_open_probability(params: MixtureParams, dim: int = GRIPPER_DIM) -> T
 def _rounded(values: Tensor, digits: int = 4) -> list[float]:
     """A 0.1 mm / 1e-4 grid is finer than anything the trace is read for, and keeps files small."""
     return [round(float(v), digits) for v in values]
+
+
+def _object_state_row(env: Any) -> dict[str, Any]:
+    """The env's object state as JSON values, on the trace's 1e-4 grid."""
+    state = asdict(env.object_state())
+    return {name: _rounded(value) if isinstance(value, tuple) else round(value, 4) for name, value in state.items()}
+
+
+@contextmanager
+def traced_env(objects: list[dict[str, Any]]) -> Iterator[None]:
+    """While active, every `MimicPlayKitchenEnv.step` appends the object state it left to `objects`.
+    Only meaningful with one env in this process (the trace's own `lerobot-eval` call)."""
+    from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
+
+    original_step = MimicPlayKitchenEnv.step
+
+    def step(self, action):
+        result = original_step(self, action)
+        objects.append(_object_state_row(self))
+        return result
+
+    MimicPlayKitchenEnv.step = step
+    try:
+        yield
+    finally:
+        MimicPlayKitchenEnv.step = original_step
 
 
 @contextmanager
@@ -78,23 +107,52 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
             setattr(modeling, name, pick)
 
 
+def moved_objects(start: dict[str, Any], now: dict[str, Any], tolerance: float = 0.01) -> str:
+    """The object joints (rad or m) that moved more than `tolerance` since `start`, with their values;
+    the kettle by its position's change (m)."""
+    moved = []
+    for name, value in now.items():
+        if isinstance(value, list):
+            shift = float(np.linalg.norm(np.subtract(value, start[name])))
+            if shift > tolerance:
+                moved.append(f"{name} moved {shift:.2f} m")
+        elif abs(value - start[name]) > tolerance:
+            moved.append(f"{name} {value:+.2f}")
+    return ", ".join(moved) or "-"
+
+
 def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 10) -> str:
     """Markdown: every `every` steps the prompt progress and goal frame, the effector (m), how far it
-    moved in the next `moved_over` steps (cm), the gripper command and P(open)."""
+    moved in the next `moved_over` steps (cm), the gripper command, P(open) and, where the rows carry
+    them (`with_objects`), the objects moved since the episode's first step."""
     if not rows:
         raise ValueError("The trace is empty: did lerobot-eval run a mimicplay policy?")
     effector = np.array([row["effector"] for row in rows])
+    has_objects = "objects" in rows[0]
     lines = [
         f"| step | prompt progress | goal frame | effector xyz (m) | moved in next {moved_over} steps (cm) "
-        "| gripper command | P(open) |",
-        "|---|---|---|---|---|---|---|",
+        "| gripper command | P(open) |" + (" objects moved |" if has_objects else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if has_objects else ""),
     ]
     for row in rows[::every]:
         t = row["step"]
         moved = 100 * np.linalg.norm(effector[min(t + moved_over, len(rows) - 1)] - effector[t])
         xyz = ", ".join(f"{v:.3f}" for v in row["effector"])
-        lines.append(
+        line = (
             f"| {t} | {row['prompt_progress']} | {row['goal_frame']} | {xyz} | {moved:.1f} "
             f"| {row['action'][GRIPPER_DIM]:+.2f} | {row['gripper_open_probability']:.2f} |"
         )
+        if has_objects:
+            line += f" {moved_objects(rows[0]['objects'], row['objects'])} |"
+        lines.append(line)
     return "\n".join(lines) + "\n"
+
+
+def with_objects(rows: list[dict[str, Any]], objects: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each policy row with the object state its action led to (row t: after env step t)."""
+    if len(objects) != len(rows):
+        raise ValueError(
+            f"{len(rows)} policy steps but {len(objects)} env steps: the trace needs one env in this process "
+            "(--eval.batch_size=1 --eval.use_async_envs=false)."
+        )
+    return [{**row, "objects": state} for row, state in zip(rows, objects, strict=True)]
