@@ -17,7 +17,13 @@ from policy_data import (  # noqa: F401  (fixtures)
     tiny_controller_policy,
 )
 
-from lerobot_mimicplay.evaluation.trace import gripper_open_probability, moved_objects, trace_table, with_objects
+from lerobot_mimicplay.evaluation.trace import (
+    gripper_open_probability,
+    joints_at_limit,
+    moved_objects,
+    trace_table,
+    with_objects,
+)
 from lerobot_mimicplay.policies.common.gmm import MixtureParams
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,11 +58,28 @@ def test_trace_table_lists_the_objects_moved_since_the_first_step():
     assert moved_objects(start, later) == "microwave -0.71, kettle_pos moved 0.30 m"
     rows = [{"step": t, "prompt_progress": t, "goal_frame": t, "effector": [0.0, 0.0, 1.0], "action": [0.0] * 7,
              "gripper_open_probability": 0.5, "heaviest_mode_weight": 1.0} for t in range(2)]
-    table = trace_table(with_objects(rows, [start, later]), every=1)
-    assert table.splitlines()[0].endswith("| objects moved |")
-    assert table.splitlines()[-1].endswith("| microwave -0.71, kettle_pos moved 0.30 m |")
+    env_rows = [{"objects": start, "joints_at_limit": []}, {"objects": later, "joints_at_limit": [4, 6]}]
+    table = trace_table(with_objects(rows, env_rows), every=1)
+    assert table.splitlines()[0].endswith("| objects moved | arm joints at a limit |")
+    assert table.splitlines()[2].endswith("| - | - |")
+    assert table.splitlines()[-1].endswith("| microwave -0.71, kettle_pos moved 0.30 m | 4, 6 |")
     with pytest.raises(ValueError, match="2 policy steps but 1 env steps"):
-        with_objects(rows, [start])
+        with_objects(rows, env_rows[:1])
+
+
+def test_joints_at_limit_names_the_arm_joints_at_the_end_of_their_range():
+    from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
+
+    env = MimicPlayKitchenEnv("task_1", obs_type="agent_pos")
+    try:
+        env.reset(seed=0)
+        assert joints_at_limit(env) == []
+        ik = env.controller
+        env.data.qpos[ik.qpos_idx[3]] = ik.joint_high[3] - 0.01  # joint 4 at its upper end
+        env.data.qpos[ik.qpos_idx[0]] = ik.joint_low[0] + 0.01  # joint 1 at its lower end
+        assert joints_at_limit(env) == [1, 4]
+    finally:
+        env.close()
 
 
 def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root, planner_checkpoint, tmp_path):
@@ -90,5 +113,6 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
         assert 0 <= row["gripper_open_probability"] <= 1 and len(row["action"]) == 7 and len(row["effector"]) == 3
         assert row["goal_frame"] >= row["prompt_progress"]
         assert set(row["objects"]) >= {"microwave", "top_knob", "kettle_pos"} and len(row["objects"]["kettle_pos"]) == 3
+        assert all(1 <= joint <= 7 for joint in row["joints_at_limit"])
     with pytest.raises(SystemExit, match="No checkpoint at"):
         script.main(["--policy", str(tmp_path / "missing"), "--prompts", str(prompts_root), "--out", str(out)])

@@ -39,23 +39,36 @@ def _rounded(values: Tensor, digits: int = 4) -> list[float]:
     return [round(float(v), digits) for v in values]
 
 
+JOINT_LIMIT_MARGIN_RAD = 0.05  # an arm joint this close to its range's end counts as at its limit
+
+
 def _object_state_row(env: Any) -> dict[str, Any]:
     """The env's object state as JSON values, on the trace's 1e-4 grid."""
     state = asdict(env.object_state())
     return {name: _rounded(value) if isinstance(value, tuple) else round(value, 4) for name, value in state.items()}
 
 
+def joints_at_limit(env: Any, margin: float = JOINT_LIMIT_MARGIN_RAD) -> list[int]:
+    """The arm joints (1-7) within `margin` of an end of their range: an arm that commands a motion and
+    does not move may be held by one."""
+    ik = env.controller
+    q = env.data.qpos[ik.qpos_idx]
+    near = (q - ik.joint_low < margin) | (ik.joint_high - q < margin)
+    return [int(i) + 1 for i in np.flatnonzero(near)]
+
+
 @contextmanager
 def traced_env(objects: list[dict[str, Any]]) -> Iterator[None]:
-    """While active, every `MimicPlayKitchenEnv.step` appends the object state it left to `objects`.
-    Only meaningful with one env in this process (the trace's own `lerobot-eval` call)."""
+    """While active, every `MimicPlayKitchenEnv.step` appends the object state it left, and the arm
+    joints then at a limit, to `objects`. Only meaningful with one env in this process (the trace's
+    own `lerobot-eval` call)."""
     from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
 
     original_step = MimicPlayKitchenEnv.step
 
     def step(self, action):
         result = original_step(self, action)
-        objects.append(_object_state_row(self))
+        objects.append({"objects": _object_state_row(self), "joints_at_limit": joints_at_limit(self)})
         return result
 
     MimicPlayKitchenEnv.step = step
@@ -124,15 +137,16 @@ def moved_objects(start: dict[str, Any], now: dict[str, Any], tolerance: float =
 def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 10) -> str:
     """Markdown: every `every` steps the prompt progress and goal frame, the effector (m), how far it
     moved in the next `moved_over` steps (cm), the gripper command, P(open) and, where the rows carry
-    them (`with_objects`), the objects moved since the episode's first step."""
+    them (`with_objects`), the objects moved since the episode's first step and the arm joints at a
+    limit."""
     if not rows:
         raise ValueError("The trace is empty: did lerobot-eval run a mimicplay policy?")
     effector = np.array([row["effector"] for row in rows])
     has_objects = "objects" in rows[0]
     lines = [
         f"| step | prompt progress | goal frame | effector xyz (m) | moved in next {moved_over} steps (cm) "
-        "| gripper command | P(open) |" + (" objects moved |" if has_objects else ""),
-        "|---|---|---|---|---|---|---|" + ("---|" if has_objects else ""),
+        "| gripper command | P(open) |" + (" objects moved | arm joints at a limit |" if has_objects else ""),
+        "|---|---|---|---|---|---|---|" + ("---|---|" if has_objects else ""),
     ]
     for row in rows[::every]:
         t = row["step"]
@@ -143,16 +157,18 @@ def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 1
             f"| {row['action'][GRIPPER_DIM]:+.2f} | {row['gripper_open_probability']:.2f} |"
         )
         if has_objects:
-            line += f" {moved_objects(rows[0]['objects'], row['objects'])} |"
+            at_limit = ", ".join(map(str, row.get("joints_at_limit", []))) or "-"
+            line += f" {moved_objects(rows[0]['objects'], row['objects'])} | {at_limit} |"
         lines.append(line)
     return "\n".join(lines) + "\n"
 
 
 def with_objects(rows: list[dict[str, Any]], objects: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each policy row with the object state its action led to (row t: after env step t)."""
+    """Each policy row with what its env step left (row t: after env step t): `objects` and
+    `joints_at_limit` (entries of `traced_env`)."""
     if len(objects) != len(rows):
         raise ValueError(
             f"{len(rows)} policy steps but {len(objects)} env steps: the trace needs one env in this process "
             "(--eval.batch_size=1 --eval.use_async_envs=false)."
         )
-    return [{**row, "objects": state} for row, state in zip(rows, objects, strict=True)]
+    return [{**row, **state} for row, state in zip(rows, objects, strict=True)]
