@@ -3,6 +3,7 @@
     python benchmarks/kitchen_study.py --methods mimicplay,mimicplay_0_human --seeds 0,1,2
     python benchmarks/kitchen_study.py --methods all --seeds 0 --recipe cpu
     python benchmarks/kitchen_study.py --methods mimicplay --seeds 0 --dry-run   # print the commands
+    python benchmarks/kitchen_study.py --methods all --data-only   # only the datasets these methods need
     python benchmarks/kitchen_study.py --render-only   # kitchen.md, .png, README table again from kitchen.json
 
 Every step is a real command (mimicplay-generate, lerobot-train, lerobot-eval), logged under
@@ -194,6 +195,10 @@ def main(argv: list[str] | None = None) -> None:
         help="set aside (WORK_DIR/stale/) and redo finished runs whose recipe changed, instead of stopping",
     )
     parser.add_argument(
+        "--data-only", action="store_true",
+        help="generate the shared datasets the chosen methods need (resumably), then stop before any training",
+    )
+    parser.add_argument(
         "--render-only", action="store_true",
         help="rewrite kitchen.md, kitchen.png and the README's table from the results file as it is; run nothing",
     )
@@ -221,6 +226,11 @@ def main(argv: list[str] | None = None) -> None:
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
     if "robot_demos_fair" in needed:
         run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit)
+    if args.data_only:
+        if not args.dry_run:
+            ready = ", ".join(m.key for m in methods)
+            print(f"Datasets for {ready} ready in {settings.work_dir / 'data'}.", file=sys.stderr)
+        return
 
     results = StudyResults(args.results)
     meta = {

@@ -155,6 +155,18 @@ def test_dry_run_prints_the_commands(tmp_path, published_elsewhere):
         assert "unfinished in" in result.stderr and results_path.read_text() == before
 
 
+def test_data_only_prints_the_data_commands_and_no_training(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "act", "--work-dir",
+         str(tmp_path / "work"), "--results", str(tmp_path / "kitchen.json"), "--dry-run", "--data-only"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    assert str(tmp_path / "work" / "data" / "robot_demos_fair") in result.stdout
+    assert "lerobot-train" not in result.stdout and "lerobot-eval" not in result.stdout
+    assert not (tmp_path / "kitchen.json").exists()
+
+
 def test_only_the_datasets_the_chosen_methods_need_are_generated(tmp_path):
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=Path("configs/policy"))
     alone = study.datasets_needed(study.parse_methods("mimicplay,mimicplay_human_prompt"))
