@@ -34,11 +34,12 @@ def test_each_window_moves_as_one_by_at_most_the_shift():
 
 
 def test_border_repeats_the_edge_and_single_images_work():
-    images = torch.arange(16.0).reshape(1, 1, 4, 4).repeat(8, 1, 1, 1)
+    images = torch.arange(1.0, 17.0).reshape(1, 1, 4, 4).repeat(8, 1, 1, 1)  # no zero: padding would show
     shifted = random_shift(images, max_shift=2, generator=torch.Generator().manual_seed(1))
     assert shifted.shape == images.shape
     # Every value comes from the original image (replicated edges, no zeros from padding).
     assert set(shifted.unique().tolist()) <= set(images.unique().tolist())
+    assert (shifted != 0).all()
     assert not torch.equal(shifted, images)
 
 

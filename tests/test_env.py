@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -53,11 +55,20 @@ def state_env():
 def test_gymnasium_env_checker_passes():
     from gymnasium.utils.env_checker import check_env
 
-    env = MimicPlayKitchenEnv("task_3")
+    import gymnasium as gym
+
+    from lerobot_mimicplay.envs.registration import gym_id, register_gym_envs
+
+    register_gym_envs()
+    env = gym.make(gym_id("task_3"), render_mode="rgb_array").unwrapped  # with a spec: render modes get checked
     try:
-        check_env(env, skip_render_check=False)
+        # check_env reports most problems (dtypes, bounds, determinism, render) as warnings only.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env, skip_render_check=False)
     finally:
         env.close()
+    assert not caught, [str(w.message) for w in caught]
 
 
 def test_gym_make_knows_every_task():
@@ -272,8 +283,11 @@ def test_task_table_follows_the_protocol():
         assert task.description.endswith(".") and len(task.description) > 20
     trained = trained_transitions()
     unseen = {name: [t for t in TASKS[name].transitions if t not in trained] for name in ("unseen_easy", "unseen_medium", "unseen_hard")}
-    assert unseen == {"unseen_easy": [], "unseen_medium": unseen["unseen_medium"], "unseen_hard": unseen["unseen_hard"]}
-    assert len(unseen["unseen_medium"]) == 1 and len(unseen["unseen_hard"]) == 2
+    assert unseen == {
+        "unseen_easy": [],
+        "unseen_medium": [("open_microwave", "turn_on_top_burner")],
+        "unseen_hard": [("switch_on_light", "open_microwave"), ("move_kettle", "open_slide_cabinet")],
+    }
     easy = TASKS["unseen_easy"].subgoals
     assert all(easy != TASKS[name].subgoals for name in TRAINED_TASKS)
     with pytest.raises(ValueError, match="Known tasks"):

@@ -56,13 +56,33 @@ def test_plans_are_valid_poses_that_reach_their_object(geometry, subgoal):
 
 def test_planners_work_on_the_scene_without_robot():
     """The simulated human hand (no robot) reads the same geometry and gets the same plans."""
-    model = kitchen_scene.build_kitchen_spec(robot=False).compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    geometry = KitchenGeometry.from_mujoco(model, data)
-    assert geometry.tcp_pos is None
+    from dataclasses import fields
+
+    def default_geometry(robot: bool) -> KitchenGeometry:
+        model = kitchen_scene.build_kitchen_spec(robot=robot).compile()
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)  # both at their default (closed, kettle home) object state
+        return KitchenGeometry.from_mujoco(model, data)
+
+    human, robot = default_geometry(robot=False), default_geometry(robot=True)
+    assert human.tcp_pos is None and robot.tcp_pos is not None
+    for field in fields(KitchenGeometry):
+        if field.name in ("tcp_pos", "tcp_rot"):
+            continue
+        a, b = getattr(human, field.name), getattr(robot, field.name)
+        if isinstance(a, dict):
+            assert a.keys() == b.keys(), field.name
+            for key in a:
+                np.testing.assert_allclose(a[key], b[key], atol=1e-9, err_msg=f"{field.name}[{key}]")
+        else:
+            np.testing.assert_allclose(a, b, atol=1e-9, err_msg=field.name)
     for subgoal in SUBGOALS:
-        assert plan_subgoal(subgoal, geometry)
+        plan, robot_plan = plan_subgoal(subgoal, human), plan_subgoal(subgoal, robot)
+        assert plan and len(plan) == len(robot_plan), subgoal
+        for w, v in zip(plan, robot_plan, strict=True):
+            np.testing.assert_allclose(w.pos, v.pos, atol=1e-9, err_msg=f"{subgoal}: {w.label}")
+            np.testing.assert_allclose(w.rot, v.rot, atol=1e-9, err_msg=f"{subgoal}: {w.label}")
+            assert w.gripper == v.gripper and w.label == v.label
 
 
 def test_jitter_moves_only_free_space_waypoints(geometry):

@@ -178,6 +178,8 @@ def test_embedding_figures_on_tiny_data(planner_checkpoint, mse_planner_checkpoi
     _is_png(tmp_path / "domains.png")
     assert json.loads((tmp_path / "domains.json").read_text()) == result
     assert set(result["scores"]) == {"kl", "no_kl"} and result["frames_per_domain"] == 30
+    # 1 = mixed as one distribution; at most (2n - 1) / n < 2 (all neighbours from the other domain).
+    assert all(0.0 <= score < 2.0 for score in result["scores"].values())
     assert result["relative_difference"]["kl"] == pytest.approx(result["scores"]["kl"] / result["scores"]["no_kl"] - 1)
     assert set(result["feature_kl"]) == {"kl", "no_kl"} and all(v >= 0 for v in result["feature_kl"].values())
 

@@ -74,7 +74,10 @@ def test_head_respects_min_std_and_tanh_means():
 
 def test_exp_activation_and_bad_activation():
     head = GaussianMixtureHead(4, 3, 2, min_std=1e-4, std_activation="exp")
-    assert torch.all(head(torch.zeros(1, 4)).stds > 1e-4)
+    # Zero features leave the bias: std = exp(bias) + floor (softplus(bias) + floor would differ).
+    expected = torch.exp(head.scales.bias.detach()).view(2, 3) + 1e-4
+    torch.testing.assert_close(head(torch.zeros(1, 4)).stds[0], expected)
+    assert not torch.allclose(expected, torch.nn.functional.softplus(head.scales.bias.detach()).view(2, 3) + 1e-4)
     with pytest.raises(ValueError, match="std_activation"):
         GaussianMixtureHead(4, 3, 2, min_std=1e-4, std_activation="relu")
 

@@ -146,12 +146,73 @@ def test_mediapipe_missing_package_is_explained(tmp_path, monkeypatch):
         MediaPipeHandDetector(model)
 
 
-def test_mediapipe_rejects_a_file_that_is_not_a_model(tmp_path):
-    pytest.importorskip("mediapipe")
+def _fake_mediapipe(monkeypatch, landmarker) -> None:
+    """A stand-in `mediapipe` package (it is not installed here, and no model file can be
+    downloaded): enough of the tasks API for MediaPipeHandDetector, with `landmarker` as what
+    `HandLandmarker.create_from_options` returns (or raises, if it is an exception)."""
+    import sys
+    import types
+    from types import SimpleNamespace
+
+    def create_from_options(options):
+        assert options.base_options.model_asset_path.endswith("hand_landmarker.task") and options.num_hands == 1
+        if isinstance(landmarker, Exception):
+            raise landmarker
+        return landmarker
+
+    vision = types.ModuleType("mediapipe.tasks.python.vision")
+    vision.HandLandmarker = SimpleNamespace(create_from_options=create_from_options)
+    vision.HandLandmarkerOptions = lambda **kwargs: SimpleNamespace(**kwargs)
+    vision.RunningMode = SimpleNamespace(IMAGE="IMAGE")
+    python = types.ModuleType("mediapipe.tasks.python")
+    python.BaseOptions = lambda **kwargs: SimpleNamespace(**kwargs)
+    python.vision = vision
+    tasks = types.ModuleType("mediapipe.tasks")
+    tasks.python = python
+    mediapipe = types.ModuleType("mediapipe")
+    mediapipe.tasks = tasks
+    mediapipe.Image = lambda image_format, data: SimpleNamespace(data=data)
+    mediapipe.ImageFormat = SimpleNamespace(SRGB="SRGB")
+    for name, module in (("mediapipe", mediapipe), ("mediapipe.tasks", tasks), ("mediapipe.tasks.python", python),
+                         ("mediapipe.tasks.python.vision", vision)):
+        monkeypatch.setitem(sys.modules, name, module)
+
+
+def test_mediapipe_rejects_a_file_that_is_not_a_model(tmp_path, monkeypatch):
+    _fake_mediapipe(monkeypatch, RuntimeError("Unable to open zip archive."))
     model = tmp_path / "hand_landmarker.task"
     model.write_bytes(b"not a model")
-    with pytest.raises(HandDetectorError, match="could not be loaded"):
+    with pytest.raises(HandDetectorError, match="could not be loaded as a MediaPipe hand landmarker model"):
         MediaPipeHandDetector(model)
+
+
+def test_mediapipe_hand_point_is_the_palm_landmarks_mean_in_pixel_centres(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    # 21 landmarks, normalised; the palm ones (0, 5, 9, 13, 17) at x = 0.25 .. 0.75, y = 0.5.
+    points = [SimpleNamespace(x=0.0, y=0.0) for _ in range(21)]
+    for k, index in enumerate((0, 5, 9, 13, 17)):
+        points[index] = SimpleNamespace(x=0.25 + 0.125 * k, y=0.5)
+    seen = []
+    hands = SimpleNamespace(hand_landmarks=[points], handedness=[[SimpleNamespace(score=0.9)]])
+    nobody = SimpleNamespace(hand_landmarks=[], handedness=[])
+    results = iter([hands, nobody])
+
+    def detect(image):
+        seen.append(image.data.shape)
+        return next(results)
+
+    _fake_mediapipe(monkeypatch, SimpleNamespace(detect=detect, close=lambda: None))
+    model = tmp_path / "hand_landmarker.task"
+    model.write_bytes(b"zip")
+    detector = MediaPipeHandDetector(model)
+    found = detector.detect(np.zeros((40, 80, 3), dtype=np.uint8))
+    # Mean x = 0.5 * 80 px, y = 0.5 * 40 px, each minus half a pixel (edges at 0, centres at integers).
+    np.testing.assert_allclose(found.uv, [39.5, 19.5])
+    assert found.score == pytest.approx(0.9) and found.area_px == 0.0  # all on one row: no spread
+    assert detector.detect(np.zeros((40, 80, 3), dtype=np.uint8)) is None
+    assert seen == [(40, 80, 3), (40, 80, 3)]
+    detector.close()
 
 
 # ---- trajectory post-processing -------------------------------------------------------------------------

@@ -313,7 +313,7 @@ def test_parked_robot_hides_none_of_the_objects():
         ids = np.where(geom_ids < 0, m.ngeom, geom_ids)
         return is_object[ids], is_robot[ids]
 
-    covered = total = 0
+    covered = total = robot_pixels = 0
     scenes = {mode: HumanPlayScene(render=False, robot=mode) for mode in ("parked", "absent")}
     try:
         for scene in scenes.values():
@@ -321,11 +321,14 @@ def test_parked_robot_hides_none_of_the_objects():
         for camera in ("left", "right"):
             visible_objects, _ = object_mask(scenes["absent"], camera)
             _, robot = object_mask(scenes["parked"], camera)
+            robot_pixels += int(robot.sum())
             covered += int((visible_objects & robot).sum())
             total += int(visible_objects.sum())
     finally:
         for scene in scenes.values():
             scene.close()
+    # The parked arm is in view (else "covers nothing" would hold trivially, e.g. if its prefix changed).
+    assert robot_pixels > 100
     assert total > 1000 and covered / total < 0.01
 
 

@@ -114,14 +114,27 @@ def test_invalid_effector_frames_are_not_targets(human_play_root):
     policy = tiny_planner_policy(human_play_root, trajectory_points=6)
     batch = training_batch(policy, human_play_root, batch_size=8, seed=3)
     frames = policy._training_frames()
-    assert (frames._lowdim[policy.config.effector_valid_key] < 0.5).any()
+    cfg = policy.config
+    valid = frames._lowdim[cfg.effector_valid_key][:, 0] > 0.5
+    _, end = frames.episode_bounds(batch["episode_index"].reshape(-1))
+    targets, inside = future_indices(batch["index"].reshape(-1).long(), end, cfg.trajectory_points, cfg.trajectory_stride)
+    rows = torch.from_numpy(frames.rows(targets.flatten())).view_as(targets)
+    assert (~valid[rows] & inside).any(), "this batch's targets include no invalid frame: the test would prove nothing"
     torch.manual_seed(1)
     loss_a, _ = policy(batch)
-    invalid_rows = (frames._lowdim[policy.config.effector_valid_key][:, 0] < 0.5).nonzero()[:, 0]
-    frames._lowdim[OBS_EFFECTOR_POSITION][invalid_rows] += 100.0
+    positions = frames._lowdim[OBS_EFFECTOR_POSITION]
+    original = positions.clone()
+    positions[(~valid).nonzero()[:, 0]] += 100.0
     torch.manual_seed(1)
     loss_b, _ = policy(batch)
     assert loss_a.item() == pytest.approx(loss_b.item(), rel=1e-6)
+    # Control: moving a valid target frame the same way does change the loss.
+    positions.copy_(original)
+    kept_sample = valid[torch.from_numpy(frames.rows(batch["index"].reshape(-1)))]
+    positions[rows[kept_sample[:, None] & valid[rows] & inside][0]] += 100.0
+    torch.manual_seed(1)
+    loss_c, _ = policy(batch)
+    assert abs(loss_c.item() - loss_a.item()) > 1e-3
 
 
 def test_kl_term_reads_robot_frames(human_play_root, robot_demos_root):

@@ -92,7 +92,8 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
     )
     losses = _losses(log)
     assert len(losses) == 3 and all(math.isfinite(x) for x in losses)
-    assert re.search(r"kl:[1-9\d.]", log) or re.search(r"kl:0\.0*[1-9]", log), "the KL term was not computed"
+    kls = [float(x) for x in re.findall(r"kl:([-\d.e+]+)", log)]
+    assert kls and max(kls) > 0, f"the KL term was not computed (logged values {kls})"
     planner_folder = _checkpoint(planner_out)
     assert json.loads((planner_folder / "config.json").read_text())["type"] == "mimicplay_planner"
 

@@ -210,19 +210,26 @@ def test_human_video_prompt(robot_demos_root, planner_checkpoint, human_play_roo
         robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(human_play_root)
     ).eval()
     batch = training_batch(policy, robot_demos_root, batch_size=1, seed=0)
+    goals = []
+    original_plan = policy.planner.plan
+
+    def spy(current, goal, effector):
+        goals.append(goal.clone())
+        return original_plan(current, goal, effector)
+
+    policy.planner.plan = spy
     action = policy.select_action(observation_from_window(batch))
-    assert action.shape == (1, 7) and torch.all(action.abs() <= 1.0)
+    assert action.shape == (1, 7) and torch.isfinite(action).all()
+    # The goal the planner got is the human video's frame that the prompt progress points at.
+    progress = policy.prompt_progress(0)
+    library = PromptLibrary(human_play_root, None, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], OBS_EFFECTOR_POSITION)
+    assert 0 <= progress.episode < library.frames.meta.total_episodes
+    index = library.frame_indices(progress.episode)[progress.history[-1] : progress.history[-1] + 1]
+    with torch.no_grad():
+        expected = policy.planner.encode({k: library.frames.images(k, index) for k in (OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT)})
+    torch.testing.assert_close(goals[-1][0], expected[0], rtol=1e-4, atol=1e-4)
 
 
-def _kitchen_ready() -> bool:
-    try:
-        from lerobot_mimicplay.envs.factory import create_kitchen_envs  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-@pytest.mark.skipif(not _kitchen_ready(), reason="the sim kitchen env (issue 3) has not landed: no envs.factory.create_kitchen_envs")
 def test_lerobot_eval_runs_a_kitchen_episode_with_a_prompt(tmp_path, console_script, human_play_root):
     """lerobot-eval drives a stage-2 policy in the sim kitchen on two tasks, picking each prompt by
     the env's task string; a prompt dataset without one of the tasks makes it fail loudly."""

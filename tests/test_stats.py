@@ -33,6 +33,8 @@ def test_summarize_seeds_mean_std_and_pooled_interval():
     assert summary.mean == pytest.approx(0.625)
     assert summary.std == pytest.approx(0.125)
     assert (summary.n_seeds, summary.n_episodes) == (2, 40)
-    assert summary.ci95_low < 0.625 < summary.ci95_high
+    # Pooled over the 40 episodes (25 successes), not the mean of per-seed intervals.
+    assert (summary.ci95_low, summary.ci95_high) == pytest.approx(wilson_interval(25, 40))
+    assert (summary.ci95_low, summary.ci95_high) == pytest.approx((0.470, 0.758), abs=1e-3)
     with pytest.raises(ValueError):
         summarize_seeds([[]])
