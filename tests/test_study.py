@@ -109,10 +109,40 @@ def test_eval_behaviour_counts_the_first_subgoal_each_episode_achieved(tmp_path,
     script = load_script("eval_behaviour")
     script.main(["--work-dir", str(tmp_path), "--json", str(tmp_path / "out.json")])
     table = capsys.readouterr().out
-    assert "| task_2 (turn_on_top_burner) | 4 | 1/3 |" in table  # first column: open_microwave
-    assert json.loads((tmp_path / "out.json").read_text())["tasks"]["task_2"]["first_is_the_tasks"] == 1
+    # No success counts in these records: 0/4; the first "first" column is open_microwave.
+    assert "| task_2 (turn_on_top_burner) | 4 | 0/4 | 0/4 | 1/3 |" in table
+    written = json.loads((tmp_path / "out.json").read_text())["evaluations"]["mimicplay, seed 0"]
+    assert written["tasks"]["task_2"]["first_is_the_tasks"] == 1 and len(written["records"]) == 5
     with pytest.raises(SystemExit, match="kitchen_study.py --methods act"):
         script.main(["--work-dir", str(tmp_path), "--method", "act"])
+
+
+def test_eval_behaviour_compares_evaluations_on_the_same_env_seeds(tmp_path, capsys):
+    script = load_script("eval_behaviour")
+
+    def evaluation(name: str, completed: list[int]) -> Path:
+        folder = tmp_path / name
+        (folder / "task_1" / "episodes").mkdir(parents=True)
+        lines = [{"task": "task_1", "seed": 100000 + i, "num_completed_subgoals": k, "num_subgoals": 4,
+                  "achieved_any": [["open_microwave", 10]] * (k > 0)} for i, k in enumerate(completed)]
+        (folder / "task_1" / "episodes" / "env_0.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+        return folder
+
+    a = evaluation("a", [1, 0, 4, 2])  # the last episode (seed 100003) is outside the range below
+    b = evaluation("b", [0, 0, 1])
+    script.main(["--eval", f"a={a}", "--eval", f"b={b}", "--env-seeds", "100000-100002", "--json", str(tmp_path / "c.json")])
+    out = capsys.readouterr().out
+    assert "| task_1 (open_microwave) | 3 | 2/3 | 1/3 | 2/3 |" in out
+    assert "| task_1 (open_microwave) | 3 | 1/3 | 0/3 | 1/3 |" in out
+    written = json.loads((tmp_path / "c.json").read_text())
+    assert written["evaluations"]["a"]["tasks"]["task_1"]["long_horizon_successes"] == 1
+    assert [r["seed"] for r in written["evaluations"]["a"]["records"]] == [100000, 100001, 100002]
+    with pytest.raises(SystemExit, match="LOW-HIGH"):
+        script.main(["--eval", f"a={a}", "--env-seeds", "10-x"])
+    with pytest.raises(SystemExit, match="NAME=DIR"):
+        script.main(["--eval", str(a)])
+    with pytest.raises(SystemExit, match="No evaluated task"):
+        script.main(["--eval", f"x={tmp_path / 'missing'}"])
 
 
 def test_cell_outcomes_gather_every_task_folder(tmp_path):

@@ -13,6 +13,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 from lerobot_mimicplay.envs.tasks import SUBGOALS, get_task
+from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL, episode_outcome
 
 NOTHING = "(nothing)"
 
@@ -26,6 +27,8 @@ class TaskBehaviour:
     unrecorded: int = 0  # episodes logged before `achieved_any` existed
     first: Counter[str] = field(default_factory=Counter)
     achieved: Counter[str] = field(default_factory=Counter)  # episodes that achieved it at least once
+    subgoal_successes: int = 0  # the paper's metrics, from the task's own subgoals in order
+    long_horizon_successes: int = 0
 
     @property
     def recorded(self) -> int:
@@ -43,6 +46,10 @@ def summarise(records: list[dict]) -> dict[str, TaskBehaviour]:
     for record in records:
         summary = tasks.setdefault(record["task"], TaskBehaviour(record["task"]))
         summary.episodes += 1
+        if "num_completed_subgoals" in record:
+            outcome = episode_outcome(record["num_completed_subgoals"], record["num_subgoals"])
+            summary.subgoal_successes += outcome[SUBGOAL]
+            summary.long_horizon_successes += outcome[LONG_HORIZON]
         if "achieved_any" not in record:
             summary.unrecorded += 1
             continue
@@ -56,16 +63,20 @@ def summarise(records: list[dict]) -> dict[str, TaskBehaviour]:
 
 
 def behaviour_table(tasks: dict[str, TaskBehaviour]) -> str:
-    """Markdown: per task, its first subgoal, how often each subgoal was achieved first."""
+    """Markdown: per task, its first subgoal, the paper's two metrics, how often each subgoal was
+    achieved first."""
     columns = [*SUBGOALS, NOTHING]
     lines = [
-        "| task (its first subgoal) | episodes | " + " | ".join(f"first: {c}" for c in columns) + " |",
-        "|---|---|" + "---|" * len(columns),
+        "| task (its first subgoal) | episodes | Subgoal | Long horizon | "
+        + " | ".join(f"first: {c}" for c in columns) + " |",
+        "|---|---|---|---|" + "---|" * len(columns),
     ]
     for name, summary in tasks.items():
         if summary.recorded == 0:
             cells = ["not recorded"] * len(columns)
         else:
             cells = [f"{summary.first[c]}/{summary.recorded}" for c in columns]
-        lines.append(f"| {name} ({get_task(name).subgoals[0]}) | {summary.episodes} | " + " | ".join(cells) + " |")
+        n = summary.episodes
+        metrics = f"{summary.subgoal_successes}/{n} | {summary.long_horizon_successes}/{n}"
+        lines.append(f"| {name} ({get_task(name).subgoals[0]}) | {n} | {metrics} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
