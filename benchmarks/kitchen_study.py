@@ -59,15 +59,21 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown")
     if result.returncode != 0:
         raise SystemExit(f"step '{step.name}' failed (exit {result.returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
-    step.marker.write_text(provenance.marker_record(commit))
+    step.marker.write_text(provenance.marker_record(commit, provenance.command_datasets(step.command)))
 
 
 def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
-    """The first finished step of a cell that no longer holds, and why: a training whose recipe
-    changed, or an evaluation of a model retrained after it. Everything after it depends on it."""
+    """The first finished step of a cell that no longer holds, and why: a step whose datasets were
+    generated anew since, a training whose recipe changed, or an evaluation of a model retrained
+    after it. Everything after it depends on it."""
     for index, step in enumerate(steps):
         if step.output_dir is None:
             continue
+        if step.marker.exists():
+            changed = provenance.dataset_drift(step.command, step.marker)
+            if changed:
+                return index, [f"{step.output_dir} read datasets that were generated anew since (fingerprint then -> now):",
+                               *changed]
         if step.resumable:  # finished, or interrupted with a checkpoint that a resume would continue
             drift = provenance.recipe_drift(step.command, step.output_dir)
             if drift:

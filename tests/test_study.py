@@ -320,6 +320,47 @@ def test_a_cell_trained_with_an_old_recipe_is_found_and_set_aside_whole(tmp_path
     assert json.loads(kept.read_text()) == old  # moved, not deleted
 
 
+def fake_dataset(root: Path, episodes: int, expert: dict) -> None:
+    """meta/info.json and meta/mimicplay.json of a generated dataset, nothing else."""
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes, "total_frames": 40 * episodes,
+                                                         "fps": 20, "features": {"action": {"shape": [7]}}}))
+    (root / "meta" / "mimicplay.json").write_text(json.dumps({"settings": {"expert": expert}, "episodes": [{}] * episodes}))
+
+
+def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
+    planner, controller, *evaluations = steps
+    fake_dataset(settings.data("human_play"), 10, {})
+    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
+    fake_dataset(settings.data("prompts") / "robot", 6, {})
+    recipes = {name: json.loads((settings.configs_dir / f"{name}.json").read_text()) for name in ("planner_cpu", "controller_cpu")}
+    for step, recipe in ((planner, recipes["planner_cpu"]), (controller, recipes["controller_cpu"])):
+        config = study.trained_model(step.output_dir) / "train_config.json"
+        config.parent.mkdir(parents=True)
+        config.write_text(json.dumps(recipe))
+        step.marker.write_text(provenance.marker_record("abc123", provenance.command_datasets(step.command)))
+    for step in evaluations:
+        step.output_dir.mkdir(parents=True)
+        step.marker.write_text(provenance.marker_record("abc123", provenance.command_datasets(step.command)))
+    recorded = provenance.read_marker(planner.marker)["datasets"]
+    assert set(recorded) == {str(settings.data("human_play")), str(settings.data("robot_demos"))}  # KL reads the demos
+    assert runner.first_stale_step(steps) == (None, [])
+    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})  # rewritten, same content
+    assert runner.first_stale_step(steps) == (None, [])
+
+    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.5})  # remade with recovery pushes
+    index, reasons = runner.first_stale_step(steps)
+    assert index == 0 and "generated anew" in reasons[0]  # the planner's KL term read them too
+    assert reasons[1].startswith(f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> ")
+    # Markers from before fingerprints: nothing to compare, not stale.
+    for step in steps:
+        step.marker.write_text(json.dumps({"git_commit": "abc123", "finished": "unknown"}))
+    assert runner.first_stale_step(steps) == (None, [])
+
+
 def test_an_evaluation_of_a_model_retrained_since_is_stale(tmp_path):
     import os
 

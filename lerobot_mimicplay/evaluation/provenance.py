@@ -4,7 +4,10 @@ A finished training is kept and reused by the runner. If its recipe in `configs/
 since (a new learning-rate schedule, more steps), reusing it would publish numbers under a recipe
 they were not produced with. So every finished training is compared, field by field, with its
 recipe: the checkpoint's own `train_config.json` (written by `lerobot-train`) says what it ran
-with. An evaluation is stale when the model it evaluated was retrained after it.
+with. An evaluation is stale when the model it evaluated was retrained after it. A step is stale too
+when a dataset it read was generated anew since (e.g. robot demos remade with other expert
+settings under the same folder): its done-marker holds a fingerprint of every dataset its command
+names, compared with the folder's today.
 
 The same files give each results cell its provenance: the steps, batch, learning rate and schedule
 it was trained with and the commit that ran it, stored beside its outcomes in kitchen.json.
@@ -12,6 +15,7 @@ it was trained with and the commit that ran it, stored beside its outcomes in ki
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from datetime import datetime, timezone
@@ -106,9 +110,53 @@ def evaluation_outdated(command: list[str], marker: Path) -> bool:
     return not model_marker.exists() or model_marker.stat().st_mtime > marker.stat().st_mtime
 
 
-def marker_record(git_commit: str) -> str:
-    """What a done-marker holds: the commit that ran the step and when it finished."""
-    return json.dumps({"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}) + "\n"
+# Command options that name a dataset folder a step reads.
+DATASET_OPTIONS = ("dataset.root", "policy.kl_robot_dataset_root", "policy.prompt_dataset_root")
+MIMICPLAY_META = Path("meta") / "mimicplay.json"  # generator settings and per-episode records
+INFO_FIELDS = ("total_episodes", "total_frames", "fps", "features")
+
+
+def dataset_fingerprint(root: Path) -> str | None:
+    """A short hash of what identifies a generated LeRobotDataset: its size and features
+    (meta/info.json) and, where it has one, its generator settings and episode records
+    (meta/mimicplay.json). The same data regenerated identically keeps it. None: no dataset there."""
+    info_path = Path(root) / "meta" / "info.json"
+    if not info_path.is_file():
+        return None
+    info = json.loads(info_path.read_text())
+    identity: dict[str, Any] = {"info": {name: info.get(name) for name in INFO_FIELDS}}
+    meta_path = Path(root) / MIMICPLAY_META
+    if meta_path.is_file():
+        identity["mimicplay"] = json.loads(meta_path.read_text())
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def command_datasets(command: list[str]) -> dict[str, str]:
+    """{folder: fingerprint} of the datasets a step's command names."""
+    found = {}
+    for name in DATASET_OPTIONS:
+        root = command_option(command, name)
+        fingerprint = dataset_fingerprint(Path(root)) if root is not None else None
+        if fingerprint is not None:
+            found[root] = fingerprint
+    return found
+
+
+def dataset_drift(command: list[str], marker: Path) -> list[str]:
+    """The datasets a finished step read that differ now from when it ran, as 'folder: then -> now'.
+    Empty for markers written before they held fingerprints (nothing to go on)."""
+    recorded = read_marker(marker).get("datasets") or {}
+    now = command_datasets(command)
+    return [f"{root}: {then} -> {now.get(root, 'missing')}" for root, then in sorted(recorded.items()) if now.get(root) != then]
+
+
+def marker_record(git_commit: str, datasets: dict[str, str] | None = None) -> str:
+    """What a done-marker holds: the commit that ran the step, when it finished, and the
+    fingerprints of the datasets it read (`command_datasets`)."""
+    record: dict[str, Any] = {"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    if datasets:
+        record["datasets"] = datasets
+    return json.dumps(record) + "\n"
 
 
 def read_marker(marker: Path) -> dict[str, Any]:
