@@ -72,8 +72,8 @@ def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
         if step.marker.exists():
             changed = provenance.dataset_drift(step.command, step.marker)
             if changed:
-                return index, [f"{step.output_dir} read datasets that were generated anew since (fingerprint then -> now):",
-                               *changed]
+                why = f"{step.output_dir} was made from other data than its command reads now (fingerprint then -> now):"
+                return index, [why, *changed]
         if step.resumable:  # finished, or interrupted with a checkpoint that a resume would continue
             drift = provenance.recipe_drift(step.command, step.output_dir)
             if drift:
@@ -195,6 +195,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--demos-per-task", type=int, default=20)
     parser.add_argument("--human-play-minutes", type=float, default=10.0)
     parser.add_argument("--eval-episodes", type=int, default=20)
+    parser.add_argument("--recovery-pushes-hz", type=float, default=0.0,
+                        help="robot demos with recovery pushes (pushes per second; 0: none), in folders of their own")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument(
         "--retrain-stale", action="store_true",
@@ -218,7 +220,7 @@ def main(argv: list[str] | None = None) -> None:
     settings = study.StudySettings(
         work_dir=args.work_dir, recipe=args.recipe, demos_per_task=args.demos_per_task,
         human_play_minutes=args.human_play_minutes, eval_episodes=args.eval_episodes,
-        configs_dir=REPO / "configs" / "policy",
+        configs_dir=REPO / "configs" / "policy", recovery_pushes_hz=args.recovery_pushes_hz,
     )
     log_dir = settings.work_dir / "logs"
     needed = study.datasets_needed(methods)
@@ -243,6 +245,7 @@ def main(argv: list[str] | None = None) -> None:
         "recipe": args.recipe, "git_commit": commit, "machine": machine_description(),
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
+        "recovery_pushes_hz": args.recovery_pushes_hz,
     }
     readme = REPO / "README.md" if args.results.resolve() == RESULTS.resolve() else None
 

@@ -353,8 +353,19 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
 
     fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.5})  # remade with recovery pushes
     index, reasons = runner.first_stale_step(steps)
-    assert index == 0 and "generated anew" in reasons[0]  # the planner's KL term read them too
+    assert index == 0 and "other data" in reasons[0]  # the planner's KL term read them too
     assert reasons[1].startswith(f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> ")
+    # The same cell with pushed demos reads other folders: stale too, from the planner on.
+    pushed = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy", recovery_pushes_hz=0.5)
+    assert pushed.data("robot_demos") == tmp_path / "data" / "robot_demos_pushes0.5"
+    assert pushed.data("human_play") == settings.data("human_play")
+    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
+    index, reasons = runner.first_stale_step(study.cell_steps(pushed, study.METHODS["mimicplay"], seed=0))
+    assert index == 0 and f"{pushed.data('robot_demos')}: not read then -> missing" in reasons
+    assert f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> not read now" in reasons
+    (robot_step,) = study.data_steps(pushed, None, {"robot_demos"})
+    assert robot_step.command[-2:] == ["--recovery-pushes-hz", "0.5"]
+    assert str(tmp_path / "data" / "robot_demo_shards_pushes0.5") in robot_step.command
     # Markers from before fingerprints: nothing to compare, not stale.
     for step in steps:
         step.marker.write_text(json.dumps({"git_commit": "abc123", "finished": "unknown"}))

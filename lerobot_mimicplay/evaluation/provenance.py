@@ -131,23 +131,32 @@ def dataset_fingerprint(root: Path) -> str | None:
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def command_datasets(command: list[str]) -> dict[str, str]:
-    """{folder: fingerprint} of the datasets a step's command names."""
+def command_datasets(command: list[str], missing: str | None = None) -> dict[str, str]:
+    """{folder: fingerprint} of the datasets a step's command names; a folder without a dataset is
+    left out, or given `missing` as its fingerprint if that is set."""
     found = {}
     for name in DATASET_OPTIONS:
         root = command_option(command, name)
         fingerprint = dataset_fingerprint(Path(root)) if root is not None else None
-        if fingerprint is not None:
-            found[root] = fingerprint
+        if fingerprint is not None or (root is not None and missing is not None):
+            found[root] = fingerprint or missing
     return found
 
 
 def dataset_drift(command: list[str], marker: Path) -> list[str]:
-    """The datasets a finished step read that differ now from when it ran, as 'folder: then -> now'.
-    Empty for markers written before they held fingerprints (nothing to go on)."""
-    recorded = read_marker(marker).get("datasets") or {}
-    now = command_datasets(command)
-    return [f"{root}: {then} -> {now.get(root, 'missing')}" for root, then in sorted(recorded.items()) if now.get(root) != then]
+    """How the datasets of a finished step differ from those its command names now, as
+    'folder: then -> now': a dataset generated anew in the same folder, or another folder (e.g. demos
+    with recovery pushes instead of without). Empty for markers written before they held
+    fingerprints (nothing to go on)."""
+    recorded = read_marker(marker).get("datasets")
+    if not recorded:
+        return []
+    now = command_datasets(command, missing="missing")
+    return [
+        f"{root}: {recorded.get(root, 'not read then')} -> {now.get(root, 'not read now')}"
+        for root in sorted(set(recorded) | set(now))
+        if recorded.get(root) != now.get(root)
+    ]
 
 
 def marker_record(git_commit: str, datasets: dict[str, str] | None = None) -> str:

@@ -34,9 +34,18 @@ class StudySettings:
     eval_episodes: int = 20
     image_size: int = 84
     configs_dir: Path = Path("configs/policy")
+    # Robot demos with recovery pushes (datagen/expert.py, DART's idea), pushes per second; 0: none.
+    # Their datasets get folders of their own, so demos with and without pushes never mix.
+    recovery_pushes_hz: float = 0.0
 
     def data(self, name: str) -> Path:
+        """The folder of dataset `name` (a logical name: `robot_demos`, `human_play`, ...)."""
+        if self.recovery_pushes_hz > 0 and name in ROBOT_DEMO_DATA:
+            return self.work_dir / "data" / f"{name}_pushes{self.recovery_pushes_hz:g}"
         return self.work_dir / "data" / name
+
+
+ROBOT_DEMO_DATA = ("robot_demos", "robot_demos_fair", "robot_demo_shards")  # made by the scripted expert
 
 
 PLANNER = "planner_{recipe}"
@@ -221,32 +230,29 @@ def data_steps(settings: StudySettings, extra_demos_per_task: int | None, needed
     tasks = ",".join(TRAINED_TASKS)
     size = ["--image-size", str(settings.image_size)]
     # Both robot sets share episodes (seed 0): the fair set copies the first 20 per task from the cache.
-    size_and_cache = [*size, "--shard-cache", str(settings.data("robot_demo_shards"))]
+    robot = [*size, "--shard-cache", str(settings.data("robot_demo_shards"))]
+    if settings.recovery_pushes_hz > 0:
+        robot += ["--recovery-pushes-hz", f"{settings.recovery_pushes_hz:g}"]
+
+    def step(name: str, label: str, arguments: list[str]) -> tuple[str, Step]:
+        return name, Step(label, [generate, *arguments], settings.data(name) / "STUDY_DONE")
+
     steps = [
-        Step("robot demos", [generate, "robot-demos", "--root", str(settings.data("robot_demos")), "--tasks", tasks,
-                             "--episodes-per-task", str(settings.demos_per_task), "--seed", "0", *size_and_cache],
-             settings.data("robot_demos") / "STUDY_DONE"),
-        Step("human play", [generate, "human-play", "--root", str(settings.data("human_play")),
-                            "--minutes", str(settings.human_play_minutes), "--seed", "0", *size],
-             settings.data("human_play") / "STUDY_DONE"),
-        Step("human play 50%", [generate, "human-play", "--root", str(settings.data("human_play_50")),
-                                "--minutes", str(settings.human_play_minutes / 2), "--seed", "0", *size],
-             settings.data("human_play_50") / "STUDY_DONE"),
-        Step("prompts", [generate, "prompts", "--root", str(settings.data("prompts")), "--tasks", ",".join(ALL_TASKS),
-                         "--seed", str(EVAL_SEED_BASE // 2), *size],
-             settings.data("prompts") / "STUDY_DONE"),
+        step("robot_demos", "robot demos", ["robot-demos", "--root", str(settings.data("robot_demos")), "--tasks", tasks,
+                                            "--episodes-per-task", str(settings.demos_per_task), "--seed", "0", *robot]),
+        step("human_play", "human play", ["human-play", "--root", str(settings.data("human_play")),
+                                          "--minutes", str(settings.human_play_minutes), "--seed", "0", *size]),
+        step("human_play_50", "human play 50%", ["human-play", "--root", str(settings.data("human_play_50")),
+                                                 "--minutes", str(settings.human_play_minutes / 2), "--seed", "0", *size]),
+        step("prompts", "prompts", ["prompts", "--root", str(settings.data("prompts")), "--tasks", ",".join(ALL_TASKS),
+                                    "--seed", str(EVAL_SEED_BASE // 2), *size]),
     ]
     if extra_demos_per_task is not None:
-        steps.append(
-            Step("robot demos + fair extra", [generate, "robot-demos", "--root", str(settings.data("robot_demos_fair")),
-                                              "--tasks", tasks, "--episodes-per-task",
-                                              str(settings.demos_per_task + extra_demos_per_task), "--seed", "0",
-                                              *size_and_cache],
-                 settings.data("robot_demos_fair") / "STUDY_DONE")
-        )
-    if needed is not None:
-        steps = [step for step in steps if step.marker.parent.name in needed]
-    return steps
+        steps.append(step("robot_demos_fair", "robot demos + fair extra",
+                          ["robot-demos", "--root", str(settings.data("robot_demos_fair")), "--tasks", tasks,
+                           "--episodes-per-task", str(settings.demos_per_task + extra_demos_per_task), "--seed", "0",
+                           *robot]))
+    return [s for name, s in steps if needed is None or name in needed]
 
 
 def dataset_seconds(root: Path) -> tuple[float, int]:
