@@ -262,6 +262,9 @@ def test_lerobot_record_full_expert_demo_is_cut_at_success(console_script, tmp_p
     assert summary["successful"] == 1
     raw = LeRobotDataset("local/kitchen", root=recording)
     demos = LeRobotDataset("local/robot_demos_recorded", root=tmp_path / "demos")
-    assert len(demos) < len(raw)
+    # Cut 5 frames after the first frame that reports success, not merely somewhere before the end.
+    names = raw.meta.features["observation.state"]["names"]
+    success = np.array([float(raw.hf_dataset[i]["observation.state"][names.index("is_success")]) for i in range(len(raw))])
+    assert success.any() and len(demos) == int(np.argmax(success > 0.5)) + 1 + 5 < len(raw)
     meta = json.loads((tmp_path / "demos" / MIMICPLAY_META_FILE).read_text())
     assert meta["episodes"][0]["is_success"] and meta["episodes"][0]["num_completed_subgoals"] == 3
