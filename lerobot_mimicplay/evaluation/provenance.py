@@ -112,7 +112,6 @@ def evaluation_outdated(command: list[str], marker: Path) -> bool:
 
 # Command options that name a dataset folder a step reads.
 DATASET_OPTIONS = ("dataset.root", "policy.kl_robot_dataset_root", "policy.prompt_dataset_root")
-MIMICPLAY_META = Path("meta") / "mimicplay.json"  # generator settings and per-episode records
 INFO_FIELDS = ("total_episodes", "total_frames", "fps", "features")
 
 
@@ -125,7 +124,9 @@ def dataset_fingerprint(root: Path) -> str | None:
         return None
     info = json.loads(info_path.read_text())
     identity: dict[str, Any] = {"info": {name: info.get(name) for name in INFO_FIELDS}}
-    meta_path = Path(root) / MIMICPLAY_META
+    from lerobot_mimicplay.constants import MIMICPLAY_META_FILE  # generator settings, episode records
+
+    meta_path = Path(root) / MIMICPLAY_META_FILE
     if meta_path.is_file():
         identity["mimicplay"] = json.loads(meta_path.read_text())
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
