@@ -26,12 +26,15 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from datetime import datetime, timezone
 from pathlib import Path
 
 from tqdm import tqdm
 
 from lerobot_mimicplay.evaluation import provenance, study
-from lerobot_mimicplay.evaluation.results import StudyResults, git_commit, machine_description, readme_block, sync_readme
+from lerobot_mimicplay.evaluation.results import (
+    RUN_KEY, StudyResults, git_commit, machine_description, readme_block, sync_readme,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "kitchen.json"
@@ -270,7 +273,8 @@ def main(argv: list[str] | None = None) -> None:
             run(step, log_dir, args.dry_run, commit)
         if args.dry_run:
             continue
-        results.add(method.key, seed, study.cell_outcomes(steps), cell_provenance(method, steps))
+        run_record = {**meta, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        results.add(method.key, seed, study.cell_outcomes(steps), {**cell_provenance(method, steps), RUN_KEY: run_record})
         publish()
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)
     if not args.dry_run and readme is not None and results.data["raw"] and readme_block(readme.read_text()) != results.table():

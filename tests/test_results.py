@@ -105,3 +105,24 @@ def test_table_columns_follow_the_task_registry_and_render_keeps_the_data(tmp_pa
     StudyResults(path).render()  # what `kitchen_study.py --render-only` calls
     assert path.read_text() == before  # the data and its meta (commit, machine) are not touched
     assert "| mimicplay | " in path.with_suffix(".md").read_text()
+
+
+def test_cells_run_at_different_commits_say_so_instead_of_sharing_the_last_one(tmp_path):
+    """A file grown over several runs must not label an older cell with the newest runner's commit."""
+    path = tmp_path / "kitchen.json"
+    results = StudyResults(path)
+    old_run = {"recipe": "cpu", "git_commit": "aaaaaaaaaaaa1", "machine": "box A", "finished": "2026-12-12T10:00:00+00:00"}
+    results.add("mimicplay", 0, {"task_1": [episode_outcome(1, 3)]}, {"run": old_run})
+    results.write({"recipe": "cpu", "git_commit": "aaaaaaaaaaaa1", "machine": "box A"})
+    table = path.with_suffix(".md").read_text()
+    assert table.startswith("# Kitchen study results\n\nRecipe: cpu · commit: aaaaaaaaaaaa1 · machine: box A\n")
+
+    resumed = StudyResults(path)
+    new_run = {"recipe": "cpu", "git_commit": "bbbbbbbbbbbb2", "machine": "box B", "finished": "2026-12-13T10:00:00+00:00"}
+    resumed.add("act", 0, {"task_1": [episode_outcome(0, 3)]}, {"run": new_run})
+    resumed.write({"recipe": "cpu", "git_commit": "bbbbbbbbbbbb2", "machine": "box B"})
+    table = path.with_suffix(".md").read_text()
+    assert "commits and machines differ between cells" in table and "bbbbbbbbbbbb2 · machine" not in table
+    assert "- mimicplay seed 0: run by the runner at commit aaaaaaaaaa on box A, finished 2026-12-12T10:00:00+00:00" in table
+    assert "- act seed 0: run by the runner at commit bbbbbbbbbb on box B, finished 2026-12-13T10:00:00+00:00" in table
+    assert set(json.loads(path.read_text())["methods"]["act"]) == {"task_1"}  # the run record is no task

@@ -512,3 +512,6 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
     redone = StudyResults(results_path)
     assert redone.summaries()["mimicplay"]["task_1"]["long_horizon_success"] == 1.0
     assert redone.provenance("mimicplay", 0)["controller"]["steps"] == recipes[1]["steps"]
+    run = redone.provenance("mimicplay", 0)["run"]  # the runner's own commit and machine, per cell
+    assert run["git_commit"] == runner.git_commit(runner.REPO) and run["machine"] == runner.machine_description()
+    assert run["recipe"] == "cpu" and run["finished"][:4].isdigit()

@@ -103,8 +103,10 @@ class StudyResults:
         """The results table with its notes (pending methods, how each cell was trained): kitchen.md
         below its title, and the README's results block."""
         methods = self.data.get("methods") or self.summaries()  # files from before `methods`/`pending_methods`
-        return markdown_table(methods, self.data.get("meta", {}), self.data.get("pending_methods", [])) + training_notes(
-            self.provenances()
+        provenances = self.provenances()
+        runs = [steps.get(RUN_KEY) for seeds in provenances.values() for steps in seeds.values()]
+        return markdown_table(methods, self.data.get("meta", {}), self.data.get("pending_methods", []), runs) + training_notes(
+            provenances
         )
 
     def provenances(self) -> dict[str, dict[str, dict[str, Any]]]:
@@ -149,7 +151,10 @@ def task_order(tasks: set[str]) -> list[str]:
     return [t for t in ALL_TASKS if t in tasks] + sorted(tasks - set(ALL_TASKS))
 
 
-def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any], pending: list[str] | None = None) -> str:
+def markdown_table(
+    methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str, Any], pending: list[str] | None = None,
+    runs: list[dict[str, Any] | None] | None = None,
+) -> str:
     """Paper layout: one row per method, Subgoal / Long horizon columns per task, mean ± std; then
     the methods with no finished cell yet."""
     tasks = task_order({task for cells in methods.values() for task in cells})
@@ -169,7 +174,7 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
             ]
         rows.append(f"| {method} | " + " | ".join(parts) + " |")
     lines = [
-        f"Recipe: {meta.get('recipe')} · commit: {meta.get('git_commit')} · machine: {meta.get('machine')}",
+        run_line(meta, runs or []),
         "",
         "Mean ± std over training seeds; n = evaluation episodes pooled over seeds. 95% Wilson intervals in kitchen.json.",
         "",
@@ -180,6 +185,30 @@ def markdown_table(methods: dict[str, dict[str, dict[str, Any]]], meta: dict[str
     if pending:
         lines += ["", f"Not run yet (no finished cell): {', '.join(pending)}."]
     return "\n".join(lines) + "\n"
+
+
+RUN_KEY = "run"  # in a cell's provenance: the runner's commit, machine, recipe and data settings for that cell
+
+
+def run_line(meta: dict[str, Any], runs: list[dict[str, Any] | None]) -> str:
+    """The table's first line. Cells run by different commits or machines say so per cell (in the
+    notes below the table) instead of all wearing the commit of the last run; files whose cells
+    carry no run record show the file's meta, as before."""
+    recipes = {run.get("recipe") for run in runs if run}
+    recipe = recipes.pop() if len(recipes) == 1 else meta.get("recipe")
+    if runs and all(runs):
+        where = {(run.get("git_commit"), run.get("machine")) for run in runs if run}
+        if len(where) == 1:
+            commit, machine = where.pop()
+            return f"Recipe: {recipe} · commit: {commit} · machine: {machine}"
+        return f"Recipe: {recipe} · commits and machines differ between cells: see each cell below"
+    return f"Recipe: {meta.get('recipe')} · commit: {meta.get('git_commit')} · machine: {meta.get('machine')}"
+
+
+def describe_run(run: dict[str, Any]) -> str:
+    """'run at commit 1234567890 on MACHINE, finished DATE' from a cell's run record."""
+    return (f"run by the runner at commit {str(run.get('git_commit', 'unknown'))[:10]} on {run.get('machine', 'unknown')}, "
+            f"finished {run.get('finished', 'unknown')}")
 
 
 def describe_training(summary: dict[str, Any]) -> str:
@@ -201,9 +230,15 @@ def training_notes(provenances: dict[str, dict[str, dict[str, Any]]]) -> str:
     lines = []
     for method, seeds in provenances.items():
         for seed, steps in seeds.items():
-            parts = [f"{name} {describe_training(summary)}" for name, summary in steps.items() if isinstance(summary, dict)]
+            parts = [
+                f"{name} {describe_training(summary)}"
+                for name, summary in steps.items()
+                if isinstance(summary, dict) and name != RUN_KEY
+            ]
             if "evaluates" in steps:
                 parts.append(f"evaluates {steps['evaluates']}'s models")
+            if isinstance(steps.get(RUN_KEY), dict):
+                parts.append(describe_run(steps[RUN_KEY]))
             lines.append(f"- {method} seed {seed}: " + "; ".join(parts))
     if not lines:
         return ""
