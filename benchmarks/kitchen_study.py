@@ -44,10 +44,12 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown")
     if step.marker.exists():
         return
     command = step.command
+    resumed = False
     if step.output_dir is not None and step.output_dir.exists():
         last = study.trained_model(step.output_dir) / "train_config.json"
         if step.resumable and last.exists():  # interrupted training: continue from the last checkpoint
             command = [study.script("lerobot-train"), f"--config_path={last}", "--resume=true"]
+            resumed = True
         elif not dry_run:
             # A training that died before its first checkpoint, or a half-run evaluation whose
             # episode log would otherwise get a second copy of its first episodes: nothing to keep.
@@ -57,12 +59,14 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown")
         return
     log_dir.mkdir(parents=True, exist_ok=True)
     log = study.step_log(step, log_dir)
+    started = time.monotonic()
     with open(log, "a") as handle:
         result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
     if result.returncode != 0:
         raise SystemExit(f"step '{step.name}' failed (exit {result.returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
-    step.marker.write_text(provenance.marker_record(commit, provenance.command_datasets(step.command)))
+    wall_s = time.monotonic() - started
+    step.marker.write_text(provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed))
 
 
 def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
@@ -116,6 +120,16 @@ def evaluated_cell_problem(method: study.Method, seed: int, settings: study.Stud
         return (f"{method.key} seed {seed} evaluates {source.key}'s models, which are not ready:\n  {why}\n"
                 f"Run `--methods {source.key} --seeds {seed}` first (with --retrain-stale if they are out of date).")
     return None
+
+
+def step_wall_times(steps: list[study.Step]) -> dict[str, dict]:
+    """How long each of a cell's steps took, from their done-markers (the compute budget, measured)."""
+    times = {}
+    for step in steps:
+        record = provenance.read_marker(step.marker) if step.marker.exists() else {}
+        if "wall_s" in record:
+            times[step.name] = {"wall_s": record["wall_s"], "resumed": record.get("resumed", False)}
+    return times
 
 
 def cell_provenance(method: study.Method, steps: list[study.Step]) -> dict:
@@ -273,7 +287,8 @@ def main(argv: list[str] | None = None) -> None:
             run(step, log_dir, args.dry_run, commit)
         if args.dry_run:
             continue
-        run_record = {**meta, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        run_record = {**meta, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                      "step_wall_s": step_wall_times(steps)}
         results.add(method.key, seed, study.cell_outcomes(steps), {**cell_provenance(method, steps), RUN_KEY: run_record})
         publish()
         print(f"{method.key} seed {seed}: written to {args.results}", file=sys.stderr)

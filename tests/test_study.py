@@ -515,3 +515,20 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
     run = redone.provenance("mimicplay", 0)["run"]  # the runner's own commit and machine, per cell
     assert run["git_commit"] == runner.git_commit(runner.REPO) and run["machine"] == runner.machine_description()
     assert run["recipe"] == "cpu" and run["finished"][:4].isdigit()
+
+
+def test_a_step_marker_records_its_wall_time_and_whether_it_resumed(tmp_path, monkeypatch):
+    runner = load_runner()
+    step = study.Step("controller", ["true"], tmp_path / "out" / "STUDY_DONE", tmp_path / "out", resumable=True)
+    monkeypatch.setattr(runner.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 0))
+    runner.run(step, tmp_path / "logs", dry_run=False, commit="abc")
+    record = provenance.read_marker(step.marker)
+    assert record["git_commit"] == "abc" and record["resumed"] is False and 0 <= record["wall_s"] < 60
+    assert runner.step_wall_times([step]) == {"controller": {"wall_s": record["wall_s"], "resumed": False}}
+
+    resumed = study.Step("controller", ["true"], tmp_path / "again" / "STUDY_DONE", tmp_path / "again", resumable=True)
+    config = study.trained_model(resumed.output_dir) / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text("{}")  # a checkpoint from an interrupted run: the runner resumes it
+    runner.run(resumed, tmp_path / "logs", dry_run=False, commit="abc")
+    assert provenance.read_marker(resumed.marker)["resumed"] is True

@@ -206,9 +206,19 @@ def run_line(meta: dict[str, Any], runs: list[dict[str, Any] | None]) -> str:
 
 
 def describe_run(run: dict[str, Any]) -> str:
-    """'run at commit 1234567890 on MACHINE, finished DATE' from a cell's run record."""
-    return (f"run by the runner at commit {str(run.get('git_commit', 'unknown'))[:10]} on {run.get('machine', 'unknown')}, "
+    """'run by the runner at commit 1234567890 on MACHINE, finished DATE; took controller 61 min,
+    evaluation 35 min (6 tasks)' from a cell's run record."""
+    text = (f"run by the runner at commit {str(run.get('git_commit', 'unknown'))[:10]} on {run.get('machine', 'unknown')}, "
             f"finished {run.get('finished', 'unknown')}")
+    times = run.get("step_wall_s") or {}
+    if not times:
+        return text
+    trainings = [f"{name} {times[name]['wall_s'] / 60:.0f} min" + (" (its last part)" if times[name].get("resumed") else "")
+                 for name in times if not name.startswith("eval ")]
+    evaluations = [entry for name, entry in times.items() if name.startswith("eval ")]
+    if evaluations:
+        trainings.append(f"evaluation {sum(e['wall_s'] for e in evaluations) / 60:.0f} min ({len(evaluations)} tasks)")
+    return f"{text}; took {', '.join(trainings)}"
 
 
 def describe_training(summary: dict[str, Any]) -> str:
