@@ -233,6 +233,11 @@ def main(argv: list[str] | None = None) -> None:
         return
 
     methods = study.parse_methods(args.methods)
+    missing = study.missing_packages(methods)
+    if missing and not args.dry_run:
+        named = "; ".join(f"{key} needs {', '.join(packages)}" for key, packages in missing.items())
+        sys.exit(f"Not installed: {named}. Install the study's extra first: pip install -e '.[study]' "
+                 "(in this checkout: .venv/bin/pip install -e '.[study]').")
     seeds = [int(s) for s in args.seeds.split(",")]
     settings = study.StudySettings(
         work_dir=args.work_dir, recipe=args.recipe, demos_per_task=args.demos_per_task,

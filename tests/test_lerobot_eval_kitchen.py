@@ -101,3 +101,35 @@ def test_two_async_envs_log_each_episode_once(trained_act, console_script_path):
     records = [json.loads(line) for log in logs for line in log.read_text().splitlines()]
     assert len(records) == 4 and all(r["task"] == "task_2" and r["steps"] == 5 for r in records)
     assert len({r["seed"] for r in records}) == 4
+
+
+def test_diffusion_study_recipe_trains_and_evaluates_on_the_kitchen(tmp_path, console_script_path):
+    """The study's `diffusion_cpu` recipe (two observation steps, 76-px crops of 84-px images, DDIM)
+    goes through `lerobot-train --config_path` and `lerobot-eval` on generated demos, as the runner
+    calls them; only steps and sizes are cut."""
+    recipe = Path(__file__).resolve().parents[1] / "configs" / "policy" / "diffusion_cpu.json"
+    _run(
+        [console_script_path("mimicplay-generate"), "robot-demos", "--root", "demos", "--tasks", "task_2",
+         "--episodes-per-task", "1", "--image-size", "84", "--no-progress"],
+        tmp_path, timeout=300,
+    )
+    _run(
+        [console_script_path("lerobot-train"), f"--config_path={recipe}", "--dataset.repo_id=local/demos",
+         "--dataset.root=demos", "--policy.down_dims=[16,32,64]", "--steps=2", "--batch_size=2", "--num_workers=0",
+         "--save_freq=2", "--output_dir=train"],
+        tmp_path, timeout=400,
+    )
+    checkpoint = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["type"] == "diffusion" and config["n_obs_steps"] == 2 and config["crop_shape"] == [76, 76]
+    _run(
+        [console_script_path("lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=mimicplay_kitchen",
+         "--env.task=task_2", "--env.episode_length=10", "--env.observation_height=84",
+         "--env.observation_width=84", "--env.episode_log_dir=episodes", "--eval.n_episodes=1",
+         "--eval.batch_size=1", "--policy.device=cpu", "--output_dir=eval"],
+        tmp_path, timeout=400,
+    )
+    info = json.loads((tmp_path / "eval" / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+    (record,) = [json.loads(line) for log in (tmp_path / "episodes").glob("*.jsonl") for line in log.read_text().splitlines()]
+    assert record["task"] == "task_2" and record["steps"] == 10

@@ -532,3 +532,16 @@ def test_a_step_marker_records_its_wall_time_and_whether_it_resumed(tmp_path, mo
     config.write_text("{}")  # a checkpoint from an interrupted run: the runner resumes it
     runner.run(resumed, tmp_path / "logs", dry_run=False, commit="abc")
     assert provenance.read_marker(resumed.marker)["resumed"] is True
+
+
+def test_a_method_whose_packages_are_missing_stops_before_any_data_is_made(tmp_path, monkeypatch):
+    import importlib.util
+
+    script = load_script("kitchen_study")
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "diffusers" else real_find_spec(name, *a))
+    assert study.missing_packages(study.parse_methods("act,diffusion")) == {"diffusion": ["diffusers"]}
+    with pytest.raises(SystemExit, match=r"diffusion needs diffusers.*pip install -e '\.\[study\]'"):
+        script.main(["--methods", "act,diffusion", "--work-dir", str(tmp_path / "work"),
+                     "--results", str(tmp_path / "kitchen.json")])
+    assert not (tmp_path / "work").exists() and not (tmp_path / "kitchen.json").exists()

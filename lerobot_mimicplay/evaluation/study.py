@@ -8,6 +8,7 @@ finished steps and resumes interrupted training with `lerobot-train --resume=tru
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import sys
 from dataclasses import dataclass, field
@@ -66,6 +67,7 @@ class Method:
     prompt_source: str = "robot"
     evaluates: str | None = None  # evaluate another method's trained controller (prompt variants)
     extra_controller_args: tuple[str, ...] = field(default_factory=tuple)
+    packages: tuple[str, ...] = ()  # modules its training imports beyond the core install
 
 
 METHODS: dict[str, Method] = {
@@ -78,7 +80,7 @@ METHODS: dict[str, Method] = {
         Method("mimicplay_no_gmm", CONTROLLER, "planner_{recipe}_wo_gmm"),
         Method("gcbc_trans", GCBC, robot_data="robot_demos_fair"),
         Method("act", "act_{recipe}", robot_data="robot_demos_fair"),
-        Method("diffusion", "diffusion_{recipe}", robot_data="robot_demos_fair"),
+        Method("diffusion", "diffusion_{recipe}", robot_data="robot_demos_fair", packages=("diffusers",)),
         Method("mimicplay_human_prompt", CONTROLLER, PLANNER, prompt_source="human", evaluates="mimicplay"),
     )
 }
@@ -90,6 +92,13 @@ def parse_methods(text: str) -> list[Method]:
     if unknown:
         raise ValueError(f"Unknown method(s) {unknown}; known: {', '.join(METHODS)}")
     return [METHODS[n] for n in names]
+
+
+def missing_packages(methods: list[Method]) -> dict[str, list[str]]:
+    """Modules a chosen method needs that are not installed, by method: checked before any data is
+    made, so a run does not stop at its training step an hour in."""
+    missing = {m.key: [p for p in m.packages if importlib.util.find_spec(p) is None] for m in methods}
+    return {key: packages for key, packages in missing.items() if packages}
 
 
 def fair_extra_demos_per_task(human_play_seconds: float, mean_demo_seconds: float, n_tasks: int = 3) -> int:
