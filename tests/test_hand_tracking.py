@@ -251,6 +251,13 @@ def test_outliers_rejected_and_confidence_ordering():
     points[10, 2] = 0.3  # a mismatch that passed the reprojection gate
     keep = reject_outliers(points, np.ones(20, bool), window=7, distance_m=0.05)
     assert not keep[10] and keep.sum() == 19
+    # A fast hand seen again after a gap, at the end of the recording: the window's median is the
+    # frames before the gap, but each frame agrees with its neighbour, so none is an outlier.
+    fast = np.zeros((19, 3))
+    fast[:, 0] = 0.028 * np.arange(19)
+    seen = np.ones(19, bool)
+    seen[15:17] = False
+    assert (reject_outliers(fast, seen, window=7, distance_m=0.05) == seen).all()
     measured = np.ones(10, bool)
     measured[4:6] = False
     interpolated = ~measured

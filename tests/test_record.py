@@ -100,7 +100,8 @@ def test_lerobot_record_records_human_play_from_two_video_files(console_script, 
     valid = np.array([play[i][OBS_EFFECTOR_VALID].item() for i in range(n)]) > 0.5
     frames = np.stack(raw.hf_dataset["observation.state"]).reshape(-1)[:n].astype(int)  # source frame of each row
     errors = 1000 * np.linalg.norm(positions - videos["path"][frames], axis=1)
-    # Failed once (2026-12-13) under heavy CPU load (15 of 19 valid) and not since: say which frames, to find out why.
+    # Under load lerobot-record takes fewer frames in its 2.5 s; with 19 (2026-12-13) the two after the hidden
+    # ones were dropped as outliers against the frames before the gap (fixed in `reject_outliers`).
     assert valid.sum() >= n - 2 and np.median(errors[valid]) < 3.0, (
         f"source frames {frames.tolist()}, valid {valid.astype(int).tolist()}, "
         f"recorded valid {np.stack(raw.hf_dataset['action'])[:, 3].astype(int).tolist()}, errors mm {np.round(errors, 1).tolist()}"

@@ -49,17 +49,23 @@ def contiguous_runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def reject_outliers(points: np.ndarray, valid: np.ndarray, window: int, distance_m: float) -> np.ndarray:
-    """Valid mask with isolated far-off points removed (median of valid neighbours within the window)."""
+    """Valid mask with isolated far-off points removed: far from the median of the valid neighbours
+    within the window that belong to the same unbroken run of valid frames.
+
+    Frames across a gap are left out because the hand moved while it was unseen: a fast hand seen
+    again after a gap would otherwise be compared with where it was before and dropped. A run too
+    short to judge (fewer than 3 frames in the window) is kept.
+    """
     valid = np.asarray(valid, dtype=bool).copy()
     if window <= 1:
         return valid
     half = window // 2
     indices = np.flatnonzero(valid)
+    run_of = np.concatenate([[0], np.cumsum(np.diff(indices) > 1)]) if len(indices) else indices
     keep = valid.copy()
     for position, frame in enumerate(indices):
         lo, hi = max(0, position - half), min(len(indices), position + half + 1)
-        neighbours = indices[lo:hi]
-        neighbours = neighbours[np.abs(neighbours - frame) <= half * 2]
+        neighbours = indices[lo:hi][run_of[lo:hi] == run_of[position]]
         if len(neighbours) < 3:
             continue
         median = np.median(points[neighbours], axis=0)
