@@ -104,7 +104,7 @@ def test_two_async_envs_log_each_episode_once(trained_act, console_script_path):
 
 
 def test_diffusion_study_recipe_trains_and_evaluates_on_the_kitchen(tmp_path, console_script_path):
-    """The study's `diffusion_cpu` recipe (two observation steps, 76-px crops of 84-px images, DDIM)
+    """The study's `diffusion_cpu` recipe (76-px crops of 84-px images, DDIM, bf16 autocast)
     goes through `lerobot-train --config_path` and `lerobot-eval` on generated demos, as the runner
     calls them; only steps and sizes are cut."""
     recipe = Path(__file__).resolve().parents[1] / "configs" / "policy" / "diffusion_cpu.json"
@@ -121,7 +121,9 @@ def test_diffusion_study_recipe_trains_and_evaluates_on_the_kitchen(tmp_path, co
     )
     checkpoint = tmp_path / "train" / "checkpoints" / "last" / "pretrained_model"
     config = json.loads((checkpoint / "config.json").read_text())
-    assert config["type"] == "diffusion" and config["n_obs_steps"] == 2 and config["crop_shape"] == [76, 76]
+    policy = json.loads(recipe.read_text())["policy"]
+    assert config["type"] == "diffusion" and config["crop_shape"] == [76, 76]
+    assert config["n_obs_steps"] == policy["n_obs_steps"] and config["use_amp"] == policy["use_amp"]
     _run(
         [console_script_path("lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=mimicplay_kitchen",
          "--env.task=task_2", "--env.episode_length=10", "--env.observation_height=84",
