@@ -24,6 +24,7 @@ from lerobot.optim.schedulers import LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
+from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 from lerobot_mimicplay.constants import (
     INFERENCE_ACCELERATIONS,
     OBS_EFFECTOR_POSITION,
@@ -196,6 +197,7 @@ class MimicPlayConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        disable_emulated_cpu_amp(self)
         if not 1 <= self.goal_horizon_min <= self.goal_horizon_max:
             raise ValueError(
                 f"Need 1 <= goal_horizon_min <= goal_horizon_max, got [{self.goal_horizon_min}, "

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
+from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
 
 TRAJECTORY_FRAMES = ("relative", "absolute")
@@ -93,6 +94,7 @@ class MimicPlayPlannerConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        disable_emulated_cpu_amp(self)
         if not 1 <= self.goal_horizon_min <= self.goal_horizon_max:
             raise ValueError(
                 f"Need 1 <= goal_horizon_min <= goal_horizon_max, got [{self.goal_horizon_min}, "
