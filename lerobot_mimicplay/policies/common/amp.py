@@ -2,7 +2,7 @@
 
 `use_amp: true` in a `cpu` recipe trades precision for speed on CPUs that do bf16 in hardware
 (AMX, AVX512-BF16). Elsewhere PyTorch emulates bf16 and a training step gets many times slower
-(measured on an AVX2-only AMD EPYC: the stage-1 `cpu` recipe ~40 s/step instead of ~1.5), so the
+(measured on an AVX2-only AMD EPYC: the stage-1 `cpu` recipe ~40 s/step instead of 1.9), so the
 setting is switched off there, with a warning, the way LeRobot switches it off where autocast is
 not available at all.
 """
