@@ -104,7 +104,7 @@ def test_two_async_envs_log_each_episode_once(trained_act, console_script_path):
 
 
 def test_diffusion_study_recipe_trains_and_evaluates_on_the_kitchen(tmp_path, console_script_path):
-    """The study's `diffusion_cpu` recipe (76-px crops of 84-px images, DDIM, bf16 autocast)
+    """The study's `diffusion_cpu` recipe (one observation step, 76-px crops of 84-px images, DDIM)
     goes through `lerobot-train --config_path` and `lerobot-eval` on generated demos, as the runner
     calls them; only steps and sizes are cut."""
     recipe = Path(__file__).resolve().parents[1] / "configs" / "policy" / "diffusion_cpu.json"

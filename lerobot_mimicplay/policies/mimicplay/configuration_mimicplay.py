@@ -24,7 +24,6 @@ from lerobot.optim.schedulers import LRSchedulerConfig
 from torch.optim import Optimizer
 from torch.optim.lr_scheduler import LambdaLR
 
-from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 from lerobot_mimicplay.constants import (
     INFERENCE_ACCELERATIONS,
     OBS_EFFECTOR_POSITION,
@@ -33,6 +32,7 @@ from lerobot_mimicplay.constants import (
     OBS_IMAGE_WRIST,
     OBS_ROBOT_STATE,
 )
+from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")

@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from lerobot.configs import FeatureType, NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
 
-from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID, OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT
+from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 
 TRAJECTORY_FRAMES = ("relative", "absolute")
 
