@@ -14,6 +14,10 @@ after every finished cell, each cell with how its models were trained.
 A finished training whose recipe (configs/policy/) changed since is not reused silently: the
 runner stops and names the changed fields. `--retrain-stale` moves such a run, and everything of
 its cell that came after it, to WORK_DIR/stale/TIME/ (nothing is deleted) and redoes them.
+
+`--stop-after MINUTES` ends the run cleanly within a time budget (a session, a batch job's wall
+time): the step running then is interrupted, its last checkpoint kept, and the runner exits with
+code 3. The same command later resumes it. A cell can so be spread over several shorter runs.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import argparse
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -40,9 +45,44 @@ REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "kitchen.json"
 
 
-def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown") -> None:
+STOPPED_AT_DEADLINE = 3  # the exit code of a run stopped by --stop-after
+GRACE_S = 60.0  # how long an interrupted step may take to close its envs and workers before it is killed
+
+
+class DeadlineReached(Exception):
+    """The --stop-after budget ran out before or during a step."""
+
+
+def execute(command: list[str], log: Path, deadline: float | None = None) -> int:
+    """Run `command` with its output appended to `log`; its exit code. At `deadline` (a
+    time.monotonic() value) it is interrupted like Ctrl-C (so lerobot-eval closes its envs), killed
+    if still alive GRACE_S later, and DeadlineReached is raised."""
+    with open(log, "a") as handle:
+        process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+        try:
+            return process.wait(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGINT)
+            try:
+                process.wait(timeout=GRACE_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            raise DeadlineReached from None
+        except BaseException:  # the runner itself interrupted (Ctrl-C reaches the step too): do not leave it behind
+            try:
+                process.wait(timeout=GRACE_S)
+            except subprocess.TimeoutExpired:
+                process.kill()
+            raise
+
+
+def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown", deadline: float | None = None) -> None:
     if step.marker.exists():
         return
+    where = f"step '{step.name}' ({step.output_dir or step.marker.parent})"
+    if deadline is not None and time.monotonic() >= deadline and not dry_run:
+        raise DeadlineReached(f"before {where}")
     command = step.command
     resumed = False
     if step.output_dir is not None and step.output_dir.exists():
@@ -60,10 +100,14 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown")
     log_dir.mkdir(parents=True, exist_ok=True)
     log = study.step_log(step, log_dir)
     started = time.monotonic()
-    with open(log, "a") as handle:
-        result = subprocess.run(command, stdout=handle, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
-    if result.returncode != 0:
-        raise SystemExit(f"step '{step.name}' failed (exit {result.returncode}); see {log}")
+    try:
+        returncode = execute(command, log, deadline)
+    except DeadlineReached:
+        checkpoint = step.output_dir is not None and (study.trained_model(step.output_dir) / "train_config.json").exists()
+        kept = "its last checkpoint is kept" if step.resumable and checkpoint else "it starts again from scratch"
+        raise DeadlineReached(f"during {where}: {kept}") from None
+    if returncode != 0:
+        raise SystemExit(f"step '{step.name}' failed (exit {returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
     wall_s = time.monotonic() - started
     step.marker.write_text(provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed))
@@ -224,6 +268,11 @@ def main(argv: list[str] | None = None) -> None:
         help="generate the shared datasets the chosen methods need (resumably), then stop before any training",
     )
     parser.add_argument(
+        "--stop-after", type=float, default=None, metavar="MINUTES",
+        help="stop cleanly after this many minutes (exit code 3), keeping the running training's last "
+        "checkpoint; the same command resumes",
+    )
+    parser.add_argument(
         "--render-only", action="store_true",
         help="rewrite kitchen.md, kitchen.png and the README's table from the results file as it is; run nothing",
     )
@@ -231,6 +280,19 @@ def main(argv: list[str] | None = None) -> None:
     if args.render_only:
         render_only(args.results)
         return
+    if args.stop_after is not None and args.stop_after <= 0:
+        parser.error(f"--stop-after must be a positive number of minutes, not {args.stop_after}")
+    deadline = None if args.stop_after is None else time.monotonic() + 60.0 * args.stop_after
+    try:
+        run_study(args, deadline)
+    except DeadlineReached as stopped:
+        print(f"Stopped after {args.stop_after:g} min (--stop-after) {stopped}. Run the same command again to "
+              "go on from there.", file=sys.stderr)
+        sys.exit(STOPPED_AT_DEADLINE)
+
+
+def run_study(args: argparse.Namespace, deadline: float | None) -> None:
+    """The datasets, then the cells, of the chosen methods and seeds (see the module docstring)."""
 
     methods = study.parse_methods(args.methods)
     missing = study.missing_packages(methods)
@@ -248,14 +310,14 @@ def main(argv: list[str] | None = None) -> None:
     needed = study.datasets_needed(methods)
     commit = git_commit(REPO)
     for step in tqdm(study.data_steps(settings, None, needed), desc="datasets", disable=args.dry_run):
-        run(step, log_dir, args.dry_run, commit)
+        run(step, log_dir, args.dry_run, commit, deadline)
     extra = 0
     if not args.dry_run:
         human_s, _ = study.dataset_seconds(settings.data("human_play"))
         robot_s, robot_episodes = study.dataset_seconds(settings.data("robot_demos"))
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
     if "robot_demos_fair" in needed:
-        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit)
+        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit, deadline)
     if args.data_only:
         if not args.dry_run:
             ready = ", ".join(m.key for m in methods)
@@ -289,7 +351,7 @@ def main(argv: list[str] | None = None) -> None:
                           retrain_stale=args.retrain_stale, dry_run=args.dry_run):
             continue
         for step in steps:
-            run(step, log_dir, args.dry_run, commit)
+            run(step, log_dir, args.dry_run, commit, deadline)
         if args.dry_run:
             continue
         run_record = {**meta, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),

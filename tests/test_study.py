@@ -442,6 +442,19 @@ def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["policy.flag: 1 -> true"]
 
 
+def test_how_often_a_run_saves_and_logs_is_not_drift(tmp_path):
+    """A recipe changed to checkpoint more often trains the same model: its runs are kept."""
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps({"steps": 3000, "save_freq": 500, "log_freq": 50, "wandb": {"enable": True}}))
+    out = tmp_path / "run"
+    config = out / provenance.TRAINED_MODEL / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text(json.dumps({"steps": 3000, "save_freq": 1000, "log_freq": 100, "wandb": {"enable": False}}))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == []
+    config.write_text(json.dumps({"steps": 2000, "save_freq": 1000, "log_freq": 100, "wandb": {"enable": False}}))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["steps: 2000 -> 3000"]
+
+
 def test_the_human_prompt_cell_waits_for_the_models_it_evaluates(tmp_path):
     runner = load_runner()
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
@@ -490,7 +503,7 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
 
     published_when_redoing = []
 
-    def fake_run(step, log_dir, dry_run, commit="unknown"):
+    def fake_run(step, log_dir, dry_run, commit="unknown", deadline=None):
         if step.marker.exists():
             return
         published_when_redoing.append(StudyResults(results_path).has("mimicplay", 0))
@@ -520,7 +533,7 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
 def test_a_step_marker_records_its_wall_time_and_whether_it_resumed(tmp_path, monkeypatch):
     runner = load_runner()
     step = study.Step("controller", ["true"], tmp_path / "out" / "STUDY_DONE", tmp_path / "out", resumable=True)
-    monkeypatch.setattr(runner.subprocess, "run", lambda *a, **k: subprocess.CompletedProcess(a, 0))
+    monkeypatch.setattr(runner, "execute", lambda command, log, deadline=None: 0)
     runner.run(step, tmp_path / "logs", dry_run=False, commit="abc")
     record = provenance.read_marker(step.marker)
     assert record["git_commit"] == "abc" and record["resumed"] is False and 0 <= record["wall_s"] < 60
@@ -532,6 +545,57 @@ def test_a_step_marker_records_its_wall_time_and_whether_it_resumed(tmp_path, mo
     config.write_text("{}")  # a checkpoint from an interrupted run: the runner resumes it
     runner.run(resumed, tmp_path / "logs", dry_run=False, commit="abc")
     assert provenance.read_marker(resumed.marker)["resumed"] is True
+
+
+def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_kept(tmp_path, monkeypatch):
+    """--stop-after: the running step gets Ctrl-C, no done-marker, and its checkpoint stays for the resume."""
+    import time
+
+    runner = load_runner()
+    pid_file = tmp_path / "pid"
+    fake_train = tmp_path / "fake-lerobot-train"  # a training that resumes and runs on: it records its pid
+    fake_train.write_text(f"#!{sys.executable}\nimport os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\ntime.sleep(120)\n")
+    fake_train.chmod(0o755)
+    monkeypatch.setattr(study, "script", lambda name: str(fake_train))
+    out = tmp_path / "planner"
+    checkpoint = study.trained_model(out) / "train_config.json"
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_text("{}")
+    step = study.Step("planner", ["unused"], out / "STUDY_DONE", out, resumable=True)
+    started = time.monotonic()
+    with pytest.raises(runner.DeadlineReached, match=r"during step 'planner' .*: its last checkpoint is kept"):
+        runner.run(step, tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2.0)
+    assert time.monotonic() - started < 30  # interrupted at once, not after its 120 s
+    pid = int(pid_file.read_text())
+    assert not Path(f"/proc/{pid}").exists()  # reaped, not left running
+    assert checkpoint.exists() and not step.marker.exists()  # nothing cleared, nothing marked done
+
+    with pytest.raises(runner.DeadlineReached, match=r"before step 'planner'"):
+        runner.run(step, tmp_path / "logs", dry_run=False, deadline=time.monotonic() - 1.0)
+    assert checkpoint.exists() and not step.marker.exists()
+
+    evaluation = study.Step("eval task_1", [str(fake_train)], tmp_path / "eval" / "STUDY_DONE", tmp_path / "eval")
+    with pytest.raises(runner.DeadlineReached, match=r"during step 'eval task_1' .*: it starts again from scratch"):
+        runner.run(evaluation, tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2.0)
+
+
+def test_the_runner_stops_with_exit_code_3_and_says_how_to_go_on(tmp_path, monkeypatch, capsys):
+    runner = load_runner()
+
+    def out_of_time(step, log_dir, dry_run, commit="unknown", deadline=None):
+        assert deadline is not None
+        raise runner.DeadlineReached(f"during step '{step.name}' ({step.output_dir}): its last checkpoint is kept")
+
+    monkeypatch.setattr(runner, "run", out_of_time)
+    with pytest.raises(SystemExit) as stopped:
+        runner.main(["--methods", "mimicplay", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json"),
+                     "--stop-after", "0.5"])
+    assert stopped.value.code == runner.STOPPED_AT_DEADLINE == 3
+    message = capsys.readouterr().err
+    assert "Stopped after 0.5 min (--stop-after) during step" in message and "Run the same command again" in message
+    with pytest.raises(SystemExit):
+        runner.main(["--methods", "mimicplay", "--work-dir", str(tmp_path), "--stop-after", "0"])
+    assert "--stop-after must be a positive number of minutes" in capsys.readouterr().err
 
 
 def test_a_method_whose_packages_are_missing_stops_before_any_data_is_made(tmp_path, monkeypatch):

@@ -50,6 +50,15 @@ def command_overrides(command: list[str]) -> set[str]:
 # Settings of the machine, not of the recipe: LeRobot moves `device` off "cuda" where there is none
 # (and turns `use_amp` off on mps), so a GPU recipe run on a CPU must not look changed.
 MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp"})
+# Bookkeeping of a run, not of its model: how often it logs and saves a checkpoint, where it
+# reports. A recipe that saves more often (to lose less when stopped) trains the same model.
+BOOKKEEPING_FIELDS = frozenset({"save_freq", "log_freq", "save_checkpoint"})
+BOOKKEEPING_PREFIXES = ("wandb.",)
+
+
+def not_a_recipe_change(name: str) -> bool:
+    """A field whose value may differ between a training and its recipe without the model differing."""
+    return name in MACHINE_FIELDS or name in BOOKKEEPING_FIELDS or name.startswith(BOOKKEEPING_PREFIXES)
 
 
 def same_value(recipe: Any, trained: Any) -> bool:
@@ -81,7 +90,7 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
     missing = object()
     drift = []
     for name, wanted in sorted(recipe.items()):
-        if name in own or name in MACHINE_FIELDS:
+        if name in own or not_a_recipe_change(name):
             continue
         had = trained.get(name, missing)
         if had is missing and wanted is None:  # a field newer than the training, at its "unset" value
