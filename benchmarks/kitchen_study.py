@@ -63,18 +63,25 @@ def execute(command: list[str], log: Path, deadline: float | None = None) -> int
             return process.wait(timeout=None if deadline is None else max(0.0, deadline - time.monotonic()))
         except subprocess.TimeoutExpired:
             process.send_signal(signal.SIGINT)
-            try:
-                process.wait(timeout=GRACE_S)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            wait_then_kill(process)
             raise DeadlineReached from None
         except BaseException:  # the runner itself interrupted (Ctrl-C reaches the step too): do not leave it behind
-            try:
-                process.wait(timeout=GRACE_S)
-            except subprocess.TimeoutExpired:
-                process.kill()
+            wait_then_kill(process)
             raise
+
+
+def wait_then_kill(process: subprocess.Popen) -> None:
+    """Give an interrupted step GRACE_S to end by itself, then kill it; either way it is reaped."""
+    try:
+        process.wait(timeout=GRACE_S)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
+
+
+def has_checkpoint(step: study.Step) -> bool:
+    """A training step with a checkpoint that `lerobot-train --resume` continues from."""
+    return step.resumable and step.output_dir is not None and (study.trained_model(step.output_dir) / "train_config.json").exists()
 
 
 def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown", deadline: float | None = None) -> None:
@@ -86,8 +93,8 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown",
     command = step.command
     resumed = False
     if step.output_dir is not None and step.output_dir.exists():
-        last = study.trained_model(step.output_dir) / "train_config.json"
-        if step.resumable and last.exists():  # interrupted training: continue from the last checkpoint
+        if has_checkpoint(step):  # interrupted training: continue from the last checkpoint
+            last = study.trained_model(step.output_dir) / "train_config.json"
             command = [study.script("lerobot-train"), f"--config_path={last}", "--resume=true"]
             resumed = True
         elif not dry_run:
@@ -103,8 +110,7 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown",
     try:
         returncode = execute(command, log, deadline)
     except DeadlineReached:
-        checkpoint = step.output_dir is not None and (study.trained_model(step.output_dir) / "train_config.json").exists()
-        kept = "its last checkpoint is kept" if step.resumable and checkpoint else "it starts again from scratch"
+        kept = "its last checkpoint is kept" if has_checkpoint(step) else "it starts again from scratch"
         raise DeadlineReached(f"during {where}: {kept}") from None
     if returncode != 0:
         raise SystemExit(f"step '{step.name}' failed (exit {returncode}); see {log}")
