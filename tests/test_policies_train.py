@@ -26,6 +26,8 @@ from policy_data import (  # noqa: F401  (fixtures)
     training_batch,
 )
 
+from lerobot_mimicplay.evaluation import provenance
+
 REPO = Path(__file__).resolve().parents[1]
 CHECKPOINT_FILES = {
     "config.json",
@@ -167,18 +169,24 @@ def test_recipes_parse_as_lerobot_train_configs():
 
 def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):
     out = tmp_path / "planner_recipe"
-    log = _run(
-        [
-            console_script("lerobot-train"),
-            f"--config_path={REPO / 'configs' / 'policy' / 'planner_cpu.json'}",
-            f"--policy.kl_robot_dataset_root={robot_demos_root}",
-            *_planner_args(),
-            *_train_args(human_play_root, out, steps=2),
-        ]
-    )
+    command = [
+        console_script("lerobot-train"),
+        f"--config_path={REPO / 'configs' / 'policy' / 'planner_cpu.json'}",
+        f"--policy.kl_robot_dataset_root={robot_demos_root}",
+        *_planner_args(),
+        *_train_args(human_play_root, out, steps=2),
+    ]
+    log = _run(command)
     assert len(_losses(log)) == 2
-    train_config = json.loads((_checkpoint(out) / "train_config.json").read_text())
+    config_file = _checkpoint(out) / "train_config.json"
+    train_config = json.loads(config_file.read_text())
     assert train_config["policy"]["kl_weight"] == 1000.0 and train_config["policy"]["goal_horizon_max"] == 6
+    # The study runner's recipe check on a real dump: what LeRobot filled in itself is not drift,
+    # a value the recipe does not state is still compared with its default.
+    assert provenance.recipe_drift(command, out) == []
+    train_config["policy"]["optimizer_grad_clip_norm"] = 1.0
+    config_file.write_text(json.dumps(train_config))
+    assert provenance.recipe_drift(command, out) == ["policy.optimizer_grad_clip_norm: 1.0 -> 10.0"]
 
 
 def test_push_to_hub_publishes_a_self_contained_folder(tmp_path, monkeypatch, robot_demos_root, planner_checkpoint):

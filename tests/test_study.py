@@ -260,12 +260,32 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(tmp_path, caps
     assert config.exists()  # the checkpoint is kept
 
 
-def finish_training(step: study.Step, trained_with: dict) -> None:
-    """Fake a finished `lerobot-train`: its checkpoint's train_config.json and the done-marker."""
+def dumped_by_lerobot(recipe: dict, tmp_dir: Path) -> dict:
+    """The train_config.json `lerobot-train` would write for `recipe` (every field, defaults
+    included), as the recipe check compares them; `recipe` itself where LeRobot cannot parse it."""
+    import draccus
+    from lerobot.configs.train import TrainPipelineConfig
+
+    path = tmp_dir / "recipe_as_trained.json"
+    path.write_text(json.dumps(recipe))
+    try:
+        config = draccus.parse(TrainPipelineConfig, str(path), args=[])
+    except draccus.utils.ParsingError:
+        return recipe
+    finally:
+        path.unlink()
+    return json.loads(json.dumps(draccus.encode(config)))
+
+
+def finish_training(step: study.Step, trained_with: dict) -> dict:
+    """Fake a finished `lerobot-train`: its checkpoint's train_config.json and the done-marker.
+    Returns what it wrote."""
     config = study.trained_model(step.output_dir) / "train_config.json"
     config.parent.mkdir(parents=True)
-    config.write_text(json.dumps(trained_with))
+    written = dumped_by_lerobot(trained_with, config.parent)
+    config.write_text(json.dumps(written))
     step.marker.write_text(provenance.marker_record("abc123"))
+    return written
 
 
 def finish_evaluation(step: study.Step) -> None:
@@ -303,6 +323,7 @@ def test_a_cell_trained_with_an_old_recipe_is_found_and_set_aside_whole(tmp_path
 
     old = json.loads(json.dumps(recipe["controller_cpu"]))
     old["steps"] = recipe["controller_cpu"]["steps"] // 2
+    old = dumped_by_lerobot(old, tmp_path)
     (study.trained_model(controller.output_dir) / "train_config.json").write_text(json.dumps(old))
     index, reasons = runner.first_stale_step(steps)
     assert index == 1 and reasons[1] == f"steps: {old['steps']} -> {recipe['controller_cpu']['steps']}"
@@ -340,7 +361,7 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     for step, recipe in ((planner, recipes["planner_cpu"]), (controller, recipes["controller_cpu"])):
         config = study.trained_model(step.output_dir) / "train_config.json"
         config.parent.mkdir(parents=True)
-        config.write_text(json.dumps(recipe))
+        config.write_text(json.dumps(dumped_by_lerobot(recipe, tmp_path)))
         step.marker.write_text(provenance.marker_record("abc123", provenance.command_datasets(step.command)))
     for step in evaluations:
         step.output_dir.mkdir(parents=True)
@@ -442,6 +463,29 @@ def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["policy.flag: 1 -> true"]
 
 
+def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_path):
+    """planner_cpu states gmm_modes; a run trained when it said 3 is stale once the line is deleted
+    (LeRobot now starts from the default, 5), though no stated field differs."""
+    import draccus
+
+    from lerobot.configs.train import TrainPipelineConfig
+
+    data = json.loads((REPO / "configs" / "policy" / "planner_cpu.json").read_text())
+    data["policy"]["gmm_modes"] = 3
+    then = tmp_path / "then.json"
+    then.write_text(json.dumps(data))
+    assert provenance.resolved_recipe(then) is not None  # a real recipe: resolved, not only read
+    out = tmp_path / "run"
+    config = out / provenance.TRAINED_MODEL / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text(json.dumps(draccus.encode(draccus.parse(TrainPipelineConfig, str(then), args=[]))))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={then}"], out) == []
+    del data["policy"]["gmm_modes"]
+    now = tmp_path / "now.json"
+    now.write_text(json.dumps(data))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={now}"], out) == ["policy.gmm_modes: 3 -> 5"]
+
+
 def test_how_often_a_run_saves_and_logs_is_not_drift(tmp_path):
     """A recipe changed to checkpoint more often trains the same model: its runs are kept."""
     recipe = tmp_path / "recipe.json"
@@ -495,7 +539,7 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
     recipes = [json.loads((settings.configs_dir / f"{n}.json").read_text()) for n in ("planner_cpu", "controller_cpu")]
     old_controller = {**recipes[1], "steps": 10}
     finish_training(steps[0], recipes[0])
-    finish_training(steps[1], old_controller)
+    old_controller = finish_training(steps[1], old_controller)
     results_path = tmp_path / "kitchen.json"
     old_results = StudyResults(results_path)
     old_results.add("mimicplay", 0, {"task_1": [episode_outcome(0, 4)]})

@@ -52,8 +52,29 @@ def command_overrides(command: list[str]) -> set[str]:
 MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp"})
 # Bookkeeping of a run, not of its model: how often it logs and saves a checkpoint, where it
 # reports. A recipe that saves more often (to lose less when stopped) trains the same model.
-BOOKKEEPING_FIELDS = frozenset({"save_freq", "log_freq", "save_checkpoint"})
-BOOKKEEPING_PREFIXES = ("wandb.",)
+# How the data is loaded (the sampler runs in the main process, so workers do not reorder it),
+# evaluation during training and publishing are bookkeeping too.
+BOOKKEEPING_FIELDS = frozenset(
+    {
+        "save_freq",
+        "log_freq",
+        "save_checkpoint",
+        "num_workers",
+        "prefetch_factor",
+        "persistent_workers",
+        "dataloader_multiprocessing_context",
+        "env_eval_freq",
+        "eval_steps",
+        "max_eval_samples",
+        "save_checkpoint_to_hub",
+        "policy.push_to_hub",
+        "policy.repo_id",
+        "policy.private",
+        "policy.tags",
+        "policy.license",
+    }
+)
+BOOKKEEPING_PREFIXES = ("wandb.", "eval.", "job.")
 
 
 def not_a_recipe_change(name: str) -> bool:
@@ -74,17 +95,41 @@ def same_value(recipe: Any, trained: Any) -> bool:
     return recipe == trained
 
 
+def resolved_recipe(recipe_path: Path) -> dict[str, Any] | None:
+    """Every field `lerobot-train --config_path=recipe` starts from, stated or default, flattened;
+    None when the file is not a config LeRobot can parse (then only its stated fields can be
+    compared). Parsing, not reading, is what sees a field deleted from a recipe, or a default changed
+    in the code: the training ran with one value and the recipe now gives another."""
+    import draccus
+    import lerobot.policies  # noqa: F401  (registers LeRobot's own policy types: ACT, Diffusion)
+    from lerobot.configs.train import TrainPipelineConfig
+
+    from lerobot_mimicplay.plugin import register
+
+    register()
+    try:
+        config = draccus.parse(TrainPipelineConfig, str(recipe_path), args=[])
+    except (draccus.utils.ParsingError, ValueError):  # lerobot-train itself will name the problem
+        return None
+    return flatten(draccus.encode(config))
+
+
 def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
     """The recipe fields whose value differs from what the training in `output_dir` ran with, as
     'name: trained -> recipe'. Empty when they agree, or when the training saved no config to
-    compare with (nothing to go on; the caller keeps it). Not seen: a field deleted from the recipe
-    (the training then ran with a value the recipe no longer states; compare defaults by hand), and
-    the values the runner sets on the command line (data paths, planner path)."""
+    compare with (nothing to go on; the caller keeps it).
+
+    Compared: every field of the recipe as LeRobot resolves it (`resolved_recipe`), defaults
+    included. Not compared: the values the runner sets on the command line (data paths, planner
+    path), machine and bookkeeping fields, and a field the recipe leaves at a None default (LeRobot
+    fills those itself: output_dir, job_name, the optimizer from the policy's preset, the controller's
+    planner_config), so a deleted field whose default is None goes unseen."""
     recipe_path = command_option(command, "config_path")
     trained_path = output_dir / TRAINED_MODEL / "train_config.json"
     if recipe_path is None or not trained_path.exists() or not Path(recipe_path).exists():
         return []
-    recipe = flatten(json.loads(Path(recipe_path).read_text()))
+    stated = flatten(json.loads(Path(recipe_path).read_text()))
+    recipe = resolved_recipe(Path(recipe_path)) or stated
     trained = flatten(json.loads(trained_path.read_text()))
     own = command_overrides(command)
     missing = object()
@@ -93,7 +138,7 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
         if name in own or not_a_recipe_change(name):
             continue
         had = trained.get(name, missing)
-        if had is missing and wanted is None:  # a field newer than the training, at its "unset" value
+        if wanted is None and (had is missing or name not in stated):  # unset: newer than the training, or LeRobot's to fill
             continue
         if had is missing or not same_value(wanted, had):
             drift.append(f"{name}: {'(absent)' if had is missing else json.dumps(had)} -> {json.dumps(wanted)}")
