@@ -324,6 +324,8 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
     if "robot_demos_fair" in needed:
         run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit, deadline)
+    if not args.dry_run and (problem := study.held_out_problem(settings, needed, seeds)) is not None:
+        sys.exit(problem)
     if args.data_only:
         if not args.dry_run:
             ready = ", ".join(m.key for m in methods)

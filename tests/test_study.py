@@ -60,6 +60,29 @@ def test_parse_methods_rejects_unknown():
         study.parse_methods("mimicplay,bc_rnn")
 
 
+def test_a_demo_made_from_an_evaluation_seed_stops_the_study_before_it_evaluates(tmp_path):
+    """Demo env seeds are 32-bit hashes, so one may land among the evaluation seeds; then the
+    evaluation would not be held out, and the runner must say which episode, not publish."""
+    settings = study.StudySettings(work_dir=tmp_path, eval_episodes=20)
+    assert study.eval_seeds(settings, 1) == range(101000, 101020)
+    records = settings.data("robot_demos_fair") / "meta" / "mimicplay.json"
+    records.parent.mkdir(parents=True)
+    episodes = [{"episode_index": 0, "seed": 53917133}, {"episode_index": 1, "seed": 101019}]
+    records.write_text(json.dumps({"episodes": episodes}))
+    assert study.held_out_problem(settings, {"robot_demos_fair"}, [0]) is None  # 101019 is seed 1's
+    problem = study.held_out_problem(settings, {"robot_demos_fair", "human_play"}, [0, 1])
+    assert "robot_demos_fair episode 1 (env seed 101019)" in problem and "101000-101019" in problem
+    assert study.held_out_problem(settings, {"robot_demos"}, [1]) is None  # no records: nothing to compare
+
+    runner = load_runner()
+    fake_datasets(settings)
+    (settings.data("robot_demos_fair") / "STUDY_DONE").write_text("ok\n")
+    results = tmp_path / "k.json"
+    with pytest.raises(SystemExit, match="not held out.*episode 1"):
+        runner.main(["--methods", "act", "--seeds", "1", "--work-dir", str(tmp_path), "--results", str(results)])
+    assert not results.exists()
+
+
 def test_fair_extra_demos():
     # 10 min of play, 20 s demos, 3 tasks: 600 / 20 / 3 = 10 extra demos per task.
     assert study.fair_extra_demos_per_task(600.0, 20.0, 3) == 10

@@ -47,7 +47,7 @@ from lerobot_mimicplay.constants import (
 )
 
 PROMPT_SOURCES = ("robot", "human")
-PROMPT_SEED_BASE = 1_000_000  # robot-demo generators use seeds below this; prompts never collide
+PROMPT_SEED_BASE = 1_000_000  # prompt scenes come from seeds at and above this (docs/architecture.md)
 GENERATOR_VERSION = 1
 
 

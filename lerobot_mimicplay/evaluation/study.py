@@ -17,7 +17,10 @@ from pathlib import Path
 TRAINED_TASKS = ("task_1", "task_2", "task_3")
 UNSEEN_TASKS = ("unseen_easy", "unseen_medium", "unseen_hard")
 ALL_TASKS = TRAINED_TASKS + UNSEEN_TASKS
-EVAL_SEED_BASE = 100_000  # training demos use seeds below this (docs/benchmark.md)
+# Evaluation env seeds of training seed S: EVAL_SEED_BASE + 1000 * S + episode. Robot demos reset the
+# same env with 32-bit hashed seeds (datagen/robot_demos.attempt_seed), so the two could meet by
+# chance; `held_out_problem` checks that they do not before a cell is evaluated.
+EVAL_SEED_BASE = 100_000
 
 
 def script(name: str) -> str:
@@ -169,6 +172,37 @@ def cell_eval_dir(settings: StudySettings, method: Method, seed: int) -> Path:
     return settings.work_dir / "eval" / method.key / f"seed_{seed}"
 
 
+def eval_seeds(settings: StudySettings, seed: int) -> range:
+    """The env seeds `lerobot-eval` resets with for training seed `seed`: `--seed` and the next
+    n_episodes - 1 (LeRobot seeds episode i of a run with seed + i)."""
+    start = EVAL_SEED_BASE + 1000 * seed
+    return range(start, start + settings.eval_episodes)
+
+
+def held_out_problem(settings: StudySettings, datasets: set[str], seeds: list[int]) -> str | None:
+    """Why evaluating training seeds `seeds` would not be held out, or None: an episode of a robot
+    dataset in `datasets` that was made from an env seed the evaluation resets with, i.e. the same
+    initial scene. Datasets without the generator's episode records (meta/mimicplay.json) have no
+    seeds to compare and are passed."""
+    import json
+
+    evaluated = [eval_seeds(settings, seed) for seed in seeds]
+    clashes = []
+    for name in sorted(datasets & set(ROBOT_DEMO_DATA)):
+        records = settings.data(name) / "meta" / "mimicplay.json"
+        if not records.exists():
+            continue
+        for episode in json.loads(records.read_text()).get("episodes", []):
+            env_seed = episode.get("seed")
+            if isinstance(env_seed, int) and any(env_seed in r for r in evaluated):
+                clashes.append(f"{name} episode {episode.get('episode_index')} (env seed {env_seed})")
+    if not clashes:
+        return None
+    return (f"Evaluation is not held out: {', '.join(clashes)} starts from a scene the evaluation of "
+            f"training seed(s) {seeds} resets to (env seeds {', '.join(f'{r.start}-{r.stop - 1}' for r in evaluated)}). "
+            "Regenerate the robot demos with another --seed, or evaluate other training seeds; no result was written.")
+
+
 def eval_step(settings: StudySettings, method: Method, seed: int, task: str) -> Step:
     """`lerobot-eval` of one task. One command per task, so an interrupted evaluation (up to ~90 min
     for six tasks here) keeps its finished tasks. Every task starts from the same evaluation seed,
@@ -181,7 +215,7 @@ def eval_step(settings: StudySettings, method: Method, seed: int, task: str) -> 
         f"--env.observation_height={settings.image_size}", f"--env.observation_width={settings.image_size}",
         f"--env.episode_log_dir={output_dir / 'episodes'}",
         f"--eval.n_episodes={settings.eval_episodes}", *eval_parallelism(settings.eval_episodes),
-        f"--seed={EVAL_SEED_BASE + 1000 * seed}", f"--output_dir={output_dir}",
+        f"--seed={eval_seeds(settings, seed).start}", f"--output_dir={output_dir}",
     ]
     if method.controller_config in PROMPTED:
         command.append(f"--policy.prompt_dataset_root={settings.data('prompts') / method.prompt_source}")
