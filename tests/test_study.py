@@ -286,18 +286,11 @@ def test_an_interrupted_training_resumes_from_its_last_checkpoint(tmp_path, caps
 def dumped_by_lerobot(recipe: dict, tmp_dir: Path) -> dict:
     """The train_config.json `lerobot-train` would write for `recipe` (every field, defaults
     included), as the recipe check compares them; `recipe` itself where LeRobot cannot parse it."""
-    import draccus
-    from lerobot.configs.train import TrainPipelineConfig
-
     path = tmp_dir / "recipe_as_trained.json"
     path.write_text(json.dumps(recipe))
-    try:
-        config = draccus.parse(TrainPipelineConfig, str(path), args=[])
-    except draccus.utils.ParsingError:
-        return recipe
-    finally:
-        path.unlink()
-    return json.loads(json.dumps(draccus.encode(config)))
+    dumped = provenance.lerobot_train_config(path)
+    path.unlink()
+    return recipe if dumped is None else json.loads(json.dumps(dumped))
 
 
 def finish_training(step: study.Step, trained_with: dict) -> dict:
@@ -489,10 +482,6 @@ def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
 def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_path):
     """planner_cpu states gmm_modes; a run trained when it said 3 is stale once the line is deleted
     (LeRobot now starts from the default, 5), though no stated field differs."""
-    import draccus
-
-    from lerobot.configs.train import TrainPipelineConfig
-
     data = json.loads((REPO / "configs" / "policy" / "planner_cpu.json").read_text())
     data["policy"]["gmm_modes"] = 3
     then = tmp_path / "then.json"
@@ -501,7 +490,7 @@ def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_pa
     out = tmp_path / "run"
     config = out / provenance.TRAINED_MODEL / "train_config.json"
     config.parent.mkdir(parents=True)
-    config.write_text(json.dumps(draccus.encode(draccus.parse(TrainPipelineConfig, str(then), args=[]))))
+    config.write_text(json.dumps(provenance.lerobot_train_config(then)))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={then}"], out) == []
     del data["policy"]["gmm_modes"]
     now = tmp_path / "now.json"

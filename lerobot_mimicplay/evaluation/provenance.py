@@ -95,11 +95,9 @@ def same_value(recipe: Any, trained: Any) -> bool:
     return recipe == trained
 
 
-def resolved_recipe(recipe_path: Path) -> dict[str, Any] | None:
-    """Every field `lerobot-train --config_path=recipe` starts from, stated or default, flattened;
-    None when the file is not a config LeRobot can parse (then only its stated fields can be
-    compared). Parsing, not reading, is what sees a field deleted from a recipe, or a default changed
-    in the code: the training ran with one value and the recipe now gives another."""
+def lerobot_train_config(recipe_path: Path) -> dict[str, Any] | None:
+    """The config `lerobot-train --config_path=recipe` starts from, every field, stated or default,
+    as its train_config.json would hold it; None when the file is not a config LeRobot can parse."""
     import draccus
     import lerobot.policies  # noqa: F401  (registers LeRobot's own policy types: ACT, Diffusion)
     from lerobot.configs.train import TrainPipelineConfig
@@ -111,7 +109,16 @@ def resolved_recipe(recipe_path: Path) -> dict[str, Any] | None:
         config = draccus.parse(TrainPipelineConfig, str(recipe_path), args=[])
     except (draccus.utils.ParsingError, ValueError):  # lerobot-train itself will name the problem
         return None
-    return flatten(draccus.encode(config))
+    return draccus.encode(config)
+
+
+def resolved_recipe(recipe_path: Path) -> dict[str, Any] | None:
+    """`lerobot_train_config`, flattened; None where LeRobot cannot parse the file (then only its
+    stated fields can be compared). Resolving, not reading, is what sees a field deleted from a
+    recipe, or a default changed in the code: the training ran with one value and the recipe now
+    gives another."""
+    config = lerobot_train_config(recipe_path)
+    return None if config is None else flatten(config)
 
 
 def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
