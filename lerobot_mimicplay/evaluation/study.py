@@ -204,9 +204,9 @@ def held_out_problem(settings: StudySettings, datasets: set[str], seeds: list[in
 
 
 def eval_step(settings: StudySettings, method: Method, seed: int, task: str) -> Step:
-    """`lerobot-eval` of one task. One command per task, so an interrupted evaluation (~2 h
-    for six tasks of `mimicplay` on a 2-core CPU) keeps its finished tasks. Every task starts from the same evaluation seed,
-    as a multi-task `lerobot-eval` run does."""
+    """`lerobot-eval` of one task. One command per task, so an interrupted evaluation (~2 h for
+    six tasks of `mimicplay` on a 2-core CPU) keeps its finished tasks. Every task starts from the
+    same evaluation seed, as a multi-task `lerobot-eval` run does."""
     output_dir = cell_eval_dir(settings, method, seed) / task
     policy = trained_model(run_dir(settings, method, seed) / "controller")
     command = [
