@@ -79,9 +79,13 @@ def wait_then_kill(process: subprocess.Popen) -> None:
         process.wait()
 
 
-def has_checkpoint(step: study.Step) -> bool:
-    """A training step with a checkpoint that `lerobot-train --resume` continues from."""
-    return step.resumable and step.output_dir is not None and (study.trained_model(step.output_dir) / "train_config.json").exists()
+def resume_config(step: study.Step) -> Path | None:
+    """The train_config.json of a training step's last checkpoint, which `lerobot-train --resume`
+    continues from; None where there is none."""
+    if not step.resumable or step.output_dir is None:
+        return None
+    config = study.trained_model(step.output_dir) / "train_config.json"
+    return config if config.exists() else None
 
 
 def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown", deadline: float | None = None) -> None:
@@ -93,8 +97,7 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown",
     command = step.command
     resumed = False
     if step.output_dir is not None and step.output_dir.exists():
-        if has_checkpoint(step):  # interrupted training: continue from the last checkpoint
-            last = study.trained_model(step.output_dir) / "train_config.json"
+        if (last := resume_config(step)) is not None:  # interrupted training: continue from the last checkpoint
             command = [study.script("lerobot-train"), f"--config_path={last}", "--resume=true"]
             resumed = True
         elif not dry_run:
@@ -110,7 +113,7 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown",
     try:
         returncode = execute(command, log, deadline)
     except DeadlineReached:
-        kept = "its last checkpoint is kept" if has_checkpoint(step) else "it starts again from scratch"
+        kept = "its last checkpoint is kept" if resume_config(step) is not None else "it starts again from scratch"
         raise DeadlineReached(f"during {where}: {kept}") from None
     if returncode != 0:
         raise SystemExit(f"step '{step.name}' failed (exit {returncode}); see {log}")

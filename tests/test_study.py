@@ -486,11 +486,12 @@ def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_pa
     data["policy"]["gmm_modes"] = 3
     then = tmp_path / "then.json"
     then.write_text(json.dumps(data))
-    assert provenance.resolved_recipe(then) is not None  # a real recipe: resolved, not only read
+    trained = provenance.lerobot_train_config(then)
+    assert trained is not None  # a real recipe: resolved, not only read
     out = tmp_path / "run"
     config = out / provenance.TRAINED_MODEL / "train_config.json"
     config.parent.mkdir(parents=True)
-    config.write_text(json.dumps(provenance.lerobot_train_config(then)))
+    config.write_text(json.dumps(trained))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={then}"], out) == []
     del data["policy"]["gmm_modes"]
     now = tmp_path / "now.json"
