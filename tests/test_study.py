@@ -500,13 +500,17 @@ def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_pa
 
 
 def test_how_often_a_run_saves_and_logs_is_not_drift(tmp_path):
-    """A recipe changed to checkpoint more often trains the same model: its runs are kept."""
+    """A recipe changed to checkpoint more often trains the same model, and so does a resumed run:
+    their runs are kept."""
     recipe = tmp_path / "recipe.json"
     recipe.write_text(json.dumps({"steps": 3000, "save_freq": 500, "log_freq": 50, "wandb": {"enable": True}}))
     out = tmp_path / "run"
     config = out / provenance.TRAINED_MODEL / "train_config.json"
     config.parent.mkdir(parents=True)
     config.write_text(json.dumps({"steps": 3000, "save_freq": 1000, "log_freq": 100, "wandb": {"enable": False}}))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == []
+    # a run stopped and resumed: LeRobot saved `resume: true`, the recipe says false
+    config.write_text(json.dumps({"steps": 3000, "resume": True, "save_freq": 500, "log_freq": 50, "wandb": {"enable": True}}))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == []
     config.write_text(json.dumps({"steps": 2000, "save_freq": 1000, "log_freq": 100, "wandb": {"enable": False}}))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["steps: 2000 -> 3000"]

@@ -53,9 +53,11 @@ MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp"})
 # Bookkeeping of a run, not of its model: how often it logs and saves a checkpoint, where it
 # reports. A recipe that saves more often (to lose less when stopped) trains the same model.
 # How the data is loaded (the sampler runs in the main process, so workers do not reorder it),
-# evaluation during training and publishing are bookkeeping too.
+# evaluation during training and publishing are bookkeeping too. So is `resume`: LeRobot writes
+# `resume: true` into the config of a run it resumed, and a resumed run trains the same model.
 BOOKKEEPING_FIELDS = frozenset(
     {
+        "resume",
         "save_freq",
         "log_freq",
         "save_checkpoint",
