@@ -37,9 +37,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from lerobot_mimicplay.evaluation import provenance, study
-from lerobot_mimicplay.evaluation.results import (
-    RUN_KEY, StudyResults, git_commit, machine_description, readme_block, sync_readme,
-)
+from lerobot_mimicplay.evaluation.machine import machine_description, resnet18_images_per_s
+from lerobot_mimicplay.evaluation.results import RUN_KEY, StudyResults, git_commit, readme_block, sync_readme
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results" / "kitchen.json"
@@ -88,7 +87,10 @@ def resume_config(step: study.Step) -> Path | None:
     return config if config.exists() else None
 
 
-def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown", deadline: float | None = None) -> None:
+def run(
+    step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown", deadline: float | None = None,
+    machine: dict | None = None,
+) -> None:
     if step.marker.exists():
         return
     where = f"step '{step.name}' ({step.output_dir or step.marker.parent})"
@@ -119,7 +121,9 @@ def run(step: study.Step, log_dir: Path, dry_run: bool, commit: str = "unknown",
         raise SystemExit(f"step '{step.name}' failed (exit {returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
     wall_s = time.monotonic() - started
-    step.marker.write_text(provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed))
+    step.marker.write_text(
+        provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed, machine)
+    )
 
 
 def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
@@ -176,12 +180,15 @@ def evaluated_cell_problem(method: study.Method, seed: int, settings: study.Stud
 
 
 def step_wall_times(steps: list[study.Step]) -> dict[str, dict]:
-    """How long each of a cell's steps took, from their done-markers (the compute budget, measured)."""
+    """How long each of a cell's steps took, from their done-markers (the compute budget, measured),
+    and how fast the machine measured when it ran (`resnet18_img_s`, where recorded)."""
     times = {}
     for step in steps:
         record = provenance.read_marker(step.marker) if step.marker.exists() else {}
         if "wall_s" in record:
             times[step.name] = {"wall_s": record["wall_s"], "resumed": record.get("resumed", False)}
+            if "resnet18_img_s" in record:
+                times[step.name]["resnet18_img_s"] = record["resnet18_img_s"]
     return times
 
 
@@ -282,6 +289,11 @@ def main(argv: list[str] | None = None) -> None:
         "checkpoint; the same command resumes",
     )
     parser.add_argument(
+        "--speed-probe-s", type=float, default=3.0, metavar="SECONDS",
+        help="measure the CPU (ResNet-18 images/s) this long at the start and record it with every step "
+        "and cell, so their times can be compared across machines; 0 skips it",
+    )
+    parser.add_argument(
         "--render-only", action="store_true",
         help="rewrite kitchen.md, kitchen.png and the README's table from the results file as it is; run nothing",
     )
@@ -318,15 +330,18 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
     log_dir = settings.work_dir / "logs"
     needed = study.datasets_needed(methods)
     commit = git_commit(REPO)
+    machine = {"machine": machine_description()}
+    if not args.dry_run and (speed := resnet18_images_per_s(args.speed_probe_s)) is not None:
+        machine["resnet18_img_s"] = speed
     for step in tqdm(study.data_steps(settings, None, needed), desc="datasets", disable=args.dry_run):
-        run(step, log_dir, args.dry_run, commit, deadline)
+        run(step, log_dir, args.dry_run, commit, deadline, machine)
     extra = 0
     if not args.dry_run:
         human_s, _ = study.dataset_seconds(settings.data("human_play"))
         robot_s, robot_episodes = study.dataset_seconds(settings.data("robot_demos"))
         extra = study.fair_extra_demos_per_task(human_s, robot_s / robot_episodes, len(study.TRAINED_TASKS))
     if "robot_demos_fair" in needed:
-        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit, deadline)
+        run(study.data_steps(settings, extra)[-1], log_dir, args.dry_run, commit, deadline, machine)
     if not args.dry_run and (problem := study.held_out_problem(settings, needed, seeds)) is not None:
         sys.exit(problem)
     if args.data_only:
@@ -337,7 +352,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
 
     results = StudyResults(args.results)
     meta = {
-        "recipe": args.recipe, "git_commit": commit, "machine": machine_description(),
+        "recipe": args.recipe, "git_commit": commit, **machine,
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
         "recovery_pushes_hz": args.recovery_pushes_hz,
@@ -362,7 +377,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
                           retrain_stale=args.retrain_stale, dry_run=args.dry_run):
             continue
         for step in steps:
-            run(step, log_dir, args.dry_run, commit, deadline)
+            run(step, log_dir, args.dry_run, commit, deadline, machine)
         if args.dry_run:
             continue
         run_record = {**meta, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),

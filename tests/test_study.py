@@ -79,7 +79,8 @@ def test_a_demo_made_from_an_evaluation_seed_stops_the_study_before_it_evaluates
     (settings.data("robot_demos_fair") / "STUDY_DONE").write_text("ok\n")
     results = tmp_path / "k.json"
     with pytest.raises(SystemExit, match="not held out.*episode 1"):
-        runner.main(["--methods", "act", "--seeds", "1", "--work-dir", str(tmp_path), "--results", str(results)])
+        runner.main(["--methods", "act", "--seeds", "1", "--work-dir", str(tmp_path), "--results", str(results),
+                     "--speed-probe-s", "0"])
     assert not results.exists()
 
 
@@ -451,7 +452,8 @@ def test_the_runner_stops_on_a_stale_cell_and_names_the_fix(tmp_path):
     old["batch_size"] += 1
     finish_training(controller, old)
     with pytest.raises(SystemExit, match="(?s)controller was trained with another recipe.*batch_size.*--retrain-stale"):
-        runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json")])
+        runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json"),
+                     "--speed-probe-s", "0"])
     assert controller.marker.exists()  # nothing was moved or redone without the flag
 
 
@@ -564,7 +566,7 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
 
     published_when_redoing = []
 
-    def fake_run(step, log_dir, dry_run, commit="unknown", deadline=None):
+    def fake_run(step, log_dir, dry_run, commit="unknown", deadline=None, machine=None):
         if step.marker.exists():
             return
         published_when_redoing.append(StudyResults(results_path).has("mimicplay", 0))
@@ -578,7 +580,7 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
 
     monkeypatch.setattr(runner, "run", fake_run)
     runner.main(["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(results_path),
-                 "--retrain-stale"])
+                 "--retrain-stale", "--speed-probe-s", "0.2"])
     assert published_when_redoing and not any(published_when_redoing)  # unpublished before the redo began
     (stale,) = (tmp_path / "stale").iterdir()
     assert json.loads((stale / "results_mimicplay_seed_0.json").read_text())["task_1"] == [episode_outcome(0, 4)]
@@ -588,17 +590,19 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
     assert redone.provenance("mimicplay", 0)["controller"]["steps"] == recipes[1]["steps"]
     run = redone.provenance("mimicplay", 0)["run"]  # the runner's own commit and machine, per cell
     assert run["git_commit"] == runner.git_commit(runner.REPO) and run["machine"] == runner.machine_description()
+    assert run["resnet18_img_s"] > 0  # measured (`--speed-probe-s`), so cells' times compare across machines
     assert run["recipe"] == "cpu" and run["finished"][:4].isdigit()
 
 
-def test_a_step_marker_records_its_wall_time_and_whether_it_resumed(tmp_path, monkeypatch):
+def test_a_step_marker_records_its_wall_time_machine_and_whether_it_resumed(tmp_path, monkeypatch):
     runner = load_runner()
     step = study.Step("controller", ["true"], tmp_path / "out" / "STUDY_DONE", tmp_path / "out", resumable=True)
     monkeypatch.setattr(runner, "execute", lambda command, log, deadline=None: 0)
-    runner.run(step, tmp_path / "logs", dry_run=False, commit="abc")
+    runner.run(step, tmp_path / "logs", dry_run=False, commit="abc", machine={"machine": "m", "resnet18_img_s": 119.0})
     record = provenance.read_marker(step.marker)
     assert record["git_commit"] == "abc" and record["resumed"] is False and 0 <= record["wall_s"] < 60
-    assert runner.step_wall_times([step]) == {"controller": {"wall_s": record["wall_s"], "resumed": False}}
+    assert record["machine"] == "m"
+    assert runner.step_wall_times([step]) == {"controller": {"wall_s": record["wall_s"], "resumed": False, "resnet18_img_s": 119.0}}
 
     resumed = study.Step("controller", ["true"], tmp_path / "again" / "STUDY_DONE", tmp_path / "again", resumable=True)
     config = study.trained_model(resumed.output_dir) / "train_config.json"
@@ -643,14 +647,14 @@ def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_
 def test_the_runner_stops_with_exit_code_3_and_says_how_to_go_on(tmp_path, monkeypatch, capsys):
     runner = load_runner()
 
-    def out_of_time(step, log_dir, dry_run, commit="unknown", deadline=None):
+    def out_of_time(step, log_dir, dry_run, commit="unknown", deadline=None, machine=None):
         assert deadline is not None
         raise runner.DeadlineReached(f"during step '{step.name}' ({step.output_dir}): its last checkpoint is kept")
 
     monkeypatch.setattr(runner, "run", out_of_time)
     with pytest.raises(SystemExit) as stopped:
         runner.main(["--methods", "mimicplay", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json"),
-                     "--stop-after", "0.5"])
+                     "--stop-after", "0.5", "--speed-probe-s", "0"])
     assert stopped.value.code == runner.STOPPED_AT_DEADLINE == 3
     message = capsys.readouterr().err
     assert "Stopped after 0.5 min (--stop-after) during step" in message and "Run the same command again" in message

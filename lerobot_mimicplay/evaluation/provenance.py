@@ -224,17 +224,21 @@ def dataset_drift(command: list[str], marker: Path) -> list[str]:
 
 
 def marker_record(
-    git_commit: str, datasets: dict[str, str] | None = None, wall_s: float | None = None, resumed: bool = False
+    git_commit: str, datasets: dict[str, str] | None = None, wall_s: float | None = None, resumed: bool = False,
+    machine: dict[str, Any] | None = None,
 ) -> str:
     """What a done-marker holds: the commit that ran the step, when it finished, the fingerprints
     of the datasets it read (`command_datasets`), and how long its last run took (`wall_s`; for a
-    training resumed from a checkpoint, `resumed` says that run did only the rest of it)."""
+    training resumed from a checkpoint, `resumed` says that run did only the rest of it), on which
+    machine and how fast it measured (`machine`: evaluation/machine.py)."""
     record: dict[str, Any] = {"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     if datasets:
         record["datasets"] = datasets
     if wall_s is not None:
         record["wall_s"] = round(float(wall_s), 1)
         record["resumed"] = bool(resumed)
+    if machine:
+        record.update(machine)
     return json.dumps(record) + "\n"
 
 

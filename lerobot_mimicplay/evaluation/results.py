@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import logging
-import platform
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -37,12 +36,6 @@ def summarize_cell(per_seed: dict[str, list[dict[str, bool]]]) -> dict[str, Any]
         cell["n_episodes"] = summary.n_episodes
         cell["n_seeds"] = summary.n_seeds
     return cell
-
-
-def machine_description() -> str:
-    import os
-
-    return f"{platform.machine()} {platform.processor() or 'cpu'}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
 
 
 def git_commit(repo: Path) -> str:
