@@ -118,7 +118,8 @@ def test_cells_run_at_different_commits_say_so_instead_of_sharing_the_last_one(t
     assert table.startswith("# Kitchen study results\n\nRecipe: cpu · commit: aaaaaaaaaaaa1 · machine: box A\n")
 
     resumed = StudyResults(path)
-    new_run = {"recipe": "cpu", "git_commit": "bbbbbbbbbbbb2", "machine": "box B", "finished": "2026-12-13T10:00:00+00:00",
+    new_run = {"recipe": "cpu", "git_commit": "bbbbbbbbbbbb2", "machine": "box B", "resnet18_img_s": 119.0,
+               "finished": "2026-12-13T10:00:00+00:00",
                "step_wall_s": {"controller": {"wall_s": 3660.0, "resumed": True}, "eval task_1": {"wall_s": 600.0},
                                "eval task_2": {"wall_s": 660.0}}}
     resumed.add("act", 0, {"task_1": [episode_outcome(0, 3)]}, {"run": new_run})
@@ -126,6 +127,6 @@ def test_cells_run_at_different_commits_say_so_instead_of_sharing_the_last_one(t
     table = path.with_suffix(".md").read_text()
     assert "commits and machines differ between cells" in table and "bbbbbbbbbbbb2 · machine" not in table
     assert "- mimicplay seed 0: run by the runner at commit aaaaaaaaaa on box A, finished 2026-12-12T10:00:00+00:00" in table
-    assert ("- act seed 0: run by the runner at commit bbbbbbbbbb on box B, finished 2026-12-13T10:00:00+00:00; "
+    assert ("- act seed 0: run by the runner at commit bbbbbbbbbb on box B (ResNet-18 119 img/s), finished 2026-12-13T10:00:00+00:00; "
             "took controller 61 min (its last part), evaluation 21 min (2 tasks)") in table
     assert set(json.loads(path.read_text())["methods"]["act"]) == {"task_1"}  # the run record is no task

@@ -199,10 +199,12 @@ def run_line(meta: dict[str, Any], runs: list[dict[str, Any] | None]) -> str:
 
 
 def describe_run(run: dict[str, Any]) -> str:
-    """'run by the runner at commit 1234567890 on MACHINE, finished DATE; took controller 61 min,
-    evaluation 35 min (6 tasks)' from a cell's run record."""
-    text = (f"run by the runner at commit {str(run.get('git_commit', 'unknown'))[:10]} on {run.get('machine', 'unknown')}, "
-            f"finished {run.get('finished', 'unknown')}")
+    """'run by the runner at commit 1234567890 on MACHINE (ResNet-18 119 img/s), finished DATE; took
+    controller 61 min, evaluation 35 min (6 tasks)' from a cell's run record (the speed where the
+    runner measured it: evaluation/machine.py)."""
+    speed = f" (ResNet-18 {run['resnet18_img_s']:g} img/s)" if "resnet18_img_s" in run else ""
+    text = (f"run by the runner at commit {str(run.get('git_commit', 'unknown'))[:10]} on {run.get('machine', 'unknown')}"
+            f"{speed}, finished {run.get('finished', 'unknown')}")
     times = run.get("step_wall_s") or {}
     if not times:
         return text
