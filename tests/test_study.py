@@ -483,7 +483,8 @@ def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
 
 def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_path):
     """planner_cpu states gmm_modes; a run trained when it said 3 is stale once the line is deleted
-    (LeRobot now starts from the default, 5), though no stated field differs."""
+    (LeRobot now starts from the default, 5), though no stated field differs; likewise for a field
+    whose default is None."""
     data = json.loads((REPO / "configs" / "policy" / "planner_cpu.json").read_text())
     data["policy"]["gmm_modes"] = 3
     then = tmp_path / "then.json"
@@ -499,6 +500,14 @@ def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_pa
     now = tmp_path / "now.json"
     now.write_text(json.dumps(data))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={now}"], out) == ["policy.gmm_modes: 3 -> 5"]
+
+    # a default of None too: kl_batch_size 8 trained, its line deleted (LeRobot's own None fields,
+    # filled when a training starts, are not drift: the dump of a resumed run has them set)
+    trained["policy"]["kl_batch_size"], trained["policy"]["gmm_modes"] = 8, 5
+    trained.update(output_dir="/runs/x", job_name="mimicplay_planner", checkpoint_path="/runs/x/checkpoints/last")
+    trained["policy"]["pretrained_path"] = "/runs/x/checkpoints/last/pretrained_model"
+    config.write_text(json.dumps(trained))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={now}"], out) == ["policy.kl_batch_size: 8 -> null"]
 
 
 def test_how_often_a_run_saves_and_logs_is_not_drift(tmp_path):

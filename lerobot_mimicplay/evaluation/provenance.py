@@ -77,6 +77,15 @@ BOOKKEEPING_FIELDS = frozenset(
     }
 )
 BOOKKEEPING_PREFIXES = ("wandb.", "eval.", "job.")
+# Fields a recipe leaves None that LeRobot's TrainPipelineConfig.validate() fills when a training
+# starts (names and paths of the run; the checkpoint a resumed run continues): a value in the
+# training's config there is not a recipe change. Other None fields are compared, so deleting a
+# recipe line whose default is None (e.g. `wrist_grad_frames: 4`) is drift. Filled nested configs
+# (the optimizer and scheduler presets, the controller's embedded planner_config) flatten to other
+# names than the recipe's None and need no entry.
+FILLED_BY_LEROBOT = frozenset(
+    {"output_dir", "job_name", "checkpoint_path", "policy.pretrained_path", "reward_model.pretrained_path"}
+)
 
 
 def not_a_recipe_change(name: str) -> bool:
@@ -129,10 +138,10 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
     compare with (nothing to go on; the caller keeps it).
 
     Compared: every field of the recipe as LeRobot resolves it (`resolved_recipe`), defaults
-    included. Not compared: the values the runner sets on the command line (data paths, planner
-    path), machine and bookkeeping fields, and a field the recipe leaves at a None default (LeRobot
-    fills those itself: output_dir, job_name, the optimizer from the policy's preset, the controller's
-    planner_config), so a deleted field whose default is None goes unseen."""
+    included, None defaults too. Not compared: the values the runner sets on the command line
+    (data paths, planner path), machine and bookkeeping fields, the None fields LeRobot fills when
+    a training starts (`FILLED_BY_LEROBOT`), and fields the training's config does not have (newer
+    than the training)."""
     recipe_path = command_option(command, "config_path")
     trained_path = output_dir / TRAINED_MODEL / "train_config.json"
     if recipe_path is None or not trained_path.exists() or not Path(recipe_path).exists():
@@ -147,7 +156,7 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
         if name in own or not_a_recipe_change(name):
             continue
         had = trained.get(name, missing)
-        if wanted is None and (had is missing or name not in stated):  # unset: newer than the training, or LeRobot's to fill
+        if wanted is None and (had is missing or name in FILLED_BY_LEROBOT):  # newer than the training, or LeRobot's to fill
             continue
         if had is missing or not same_value(wanted, had):
             drift.append(f"{name}: {'(absent)' if had is missing else json.dumps(had)} -> {json.dumps(wanted)}")
