@@ -56,6 +56,7 @@ def execute(command: list[str], log: Path, deadline: float | None = None) -> int
     """Run `command` with its output appended to `log`; its exit code. At `deadline` (a
     time.monotonic() value) it is interrupted like Ctrl-C (so lerobot-eval closes its envs), killed
     if still alive GRACE_S later, and DeadlineReached is raised."""
+    interruptible_children()
     with open(log, "a") as handle:
         process = subprocess.Popen(command, stdout=handle, stderr=subprocess.STDOUT, env={**os.environ, "HF_HUB_OFFLINE": "1"})
         try:
@@ -67,6 +68,16 @@ def execute(command: list[str], log: Path, deadline: float | None = None) -> int
         except BaseException:  # the runner itself interrupted (Ctrl-C reaches the step too): do not leave it behind
             wait_then_kill(process)
             raise
+
+
+def interruptible_children() -> None:
+    """A runner started with `&` from a script (or under nohup in some shells) has SIGINT ignored,
+    and its steps would inherit that: the deadline's Ctrl-C would not reach them, and they would be
+    killed GRACE_S later without closing their envs. Ignored signals survive exec, handled ones do
+    not, so handling SIGINT here gives the steps the default again (and makes the runner itself
+    stoppable with Ctrl-C, as the docs say)."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def wait_then_kill(process: subprocess.Popen) -> None:

@@ -7,6 +7,7 @@ import json
 import math
 import os
 import re
+import signal
 import subprocess
 from pathlib import Path
 
@@ -56,10 +57,25 @@ def _train_args(dataset_root: Path, output_dir: Path, steps: int = 3) -> list[st
 
 
 def _run(command: list[str], timeout: int = 240) -> str:
-    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}  # tiny models: see single_thread_torch
-    result = subprocess.run(command, capture_output=True, text=True, timeout=timeout, env=env, cwd=REPO)
-    log = result.stdout + result.stderr
-    assert result.returncode == 0, f"{' '.join(command[:3])} failed:\n{log[-4000:]}"
+    """The command's output; a failure shows its end. A run past `timeout` fails with every Python
+    process of it showing where it was (faulthandler on SIGABRT), since a hang (once seen in the DDP
+    test under heavy load, one rank waiting after the other had exited) says nothing by itself."""
+    # tiny models: see single_thread_torch
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=REPO,
+                               start_new_session=True)
+    try:
+        out, err = process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGABRT)  # each Python process prints its threads' stacks, then dies
+        try:
+            out, err = process.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            out, err = process.communicate()
+        pytest.fail(f"{' '.join(command[:3])} did not finish in {timeout} s; its stacks and output:\n{(out + err)[-12000:]}")
+    log = out + err
+    assert process.returncode == 0, f"{' '.join(command[:3])} failed:\n{log[-4000:]}"
     return log
 
 

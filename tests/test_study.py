@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -637,9 +638,14 @@ def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_
     checkpoint.write_text("{}")
     step = study.Step("planner", ["unused"], out / "STUDY_DONE", out, resumable=True)
     started = time.monotonic()
-    with pytest.raises(runner.DeadlineReached, match=r"during step 'planner' .*: its last checkpoint is kept"):
-        runner.run(step, tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2.0)
-    assert time.monotonic() - started < 30  # interrupted at once, not after its 120 s
+    # SIGINT ignored, as in a runner started with `&` from a script: the step must still get it
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with pytest.raises(runner.DeadlineReached, match=r"during step 'planner' .*: its last checkpoint is kept"):
+            runner.run(step, tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2.0)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert time.monotonic() - started < 30  # interrupted at once, not killed after GRACE_S (60 s)
     pid = int(pid_file.read_text())
     assert not Path(f"/proc/{pid}").exists()  # reaped, not left running
     assert checkpoint.exists() and not step.marker.exists()  # nothing cleared, nothing marked done
