@@ -20,6 +20,9 @@ Prints seven tables (all numbers measured in this run, on whatever the machine w
    against the last 2 (`wrist_grad_frames=2`, the cpu recipe), interleaved on the same batches.
 7. Training steps of both stages with the ResNet-18 trunk's 4 residual stages (the paper) against 3
    (`vision_resnet_stages=3`), interleaved on the same batches.
+8. Stage-2 training steps with the wrist encoder trained (the cpu recipe's `wrist_grad_frames=2`)
+   against frozen with its features cached (`wrist_encoder_train_steps`, once reached), float32,
+   caches warm, interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -472,6 +475,49 @@ def bench_stages(data: dict[str, Path], work: Path, steps: int, batch_size: int)
     return out
 
 
+def _warm_caches(policy, root: Path, batch_size: int) -> float:
+    """One pass over the data through the policy's feature caches (planner and, once frozen, wrist),
+    as the first epoch of a training run fills them; returns its seconds."""
+    from lerobot.policies.factory import make_pre_post_processors
+
+    dataset, loader = _loader(policy, root, batch_size, 1)
+    pre, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
+    frames = policy._training_frames()
+    t = policy.config.context_length
+    start_s = time.perf_counter()
+    with torch.no_grad():
+        for raw in loader:
+            batch = pre(_to_float(raw, dataset))
+            index = batch["index"].reshape(-1).long().cpu()
+            start, end = frames.episode_bounds(batch["episode_index"])
+            window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+            goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
+            policy._window_features(batch, frames, window, goal)
+            if policy.wrist_encoder_frozen:
+                policy._wrist_window_features(batch[policy.config.wrist_image_key], window, frames)
+    return time.perf_counter() - start_s
+
+
+def bench_wrist_frozen(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """Stage-2 training steps with the wrist encoder trained through the last 2 window frames (the
+    cpu recipe) against frozen with its per-frame features cached (`wrist_encoder_train_steps` once
+    reached; 0 here, so from the first step), in float32 as this AVX2 machine trains, both caches
+    warm, interleaved on the same batches. The data loader's video decoding is outside the timed
+    part: in lerobot-train its worker shares the cores with the step."""
+    planner_folder = _shared_planner(data, work)
+    policies = {}
+    variants = (("trained, last 2 frames", {"wrist_grad_frames": 2}), ("frozen, cached", {"wrist_encoder_train_steps": 0}))
+    warm = {}
+    for name, overrides in variants:
+        torch.manual_seed(0)
+        policies[name] = _paper_controller(data["robot"], planner_folder, data["prompts"], **overrides)
+        warm[name] = _warm_caches(policies[name], data["robot"], batch_size)
+    out = _interleaved_training(policies, data["robot"], batch_size, steps, autocast=set())
+    out["cache_warmup_s"] = warm
+    out["speedup_frozen_vs_trained"] = out["trained, last 2 frames"]["median_step_s"] / out["frozen, cached"]["median_step_s"]
+    return out
+
+
 # ------------------------------------------------------------------------------------ 4. memory
 MEMORY_SNIPPET = r"""
 import json, sys, torch
@@ -530,7 +576,8 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"], action="append")
+    parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages",
+                                           "wrist_frozen"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -541,7 +588,7 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages", "wrist_frozen"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -563,6 +610,8 @@ def main() -> None:
             results["wrist_grad"] = bench_wrist_grad(data, work, args.train_steps, args.batch_size)
         if "stages" in parts:
             results["stages"] = bench_stages(data, work, args.train_steps, args.batch_size)
+        if "wrist_frozen" in parts:
+            results["wrist_frozen"] = bench_wrist_frozen(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -579,6 +628,15 @@ def _print_precision(p: dict) -> None:
         print(f"  {stage:10s} float32 {f32['median_step_s']:.2f} s/step ({f32['samples_per_s']:.2f} samples/s)  "
               f"bf16 {bf16['median_step_s']:.2f} s/step ({bf16['samples_per_s']:.2f} samples/s)  "
               f"speed-up {p[stage]['speedup_bf16_vs_float32']:.2f}x")
+
+
+def _print_pair(w: dict, speedup_key: str, title: str) -> None:
+    """Two interleaved variants' step times and the speed-up of the second."""
+    print(title)
+    for name, t in w.items():
+        if isinstance(t, dict) and "median_step_s" in t:
+            print(f"  {name:24s} {t['median_step_s']:.2f} s/step ({t['samples_per_s']:.2f} samples/s)")
+    print(f"  speed-up {w[speedup_key]:.2f}x")
 
 
 def _print_tables(r: dict) -> None:
@@ -601,12 +659,13 @@ def _print_tables(r: dict) -> None:
     if "precision" in r:
         _print_precision(r["precision"])
     if "wrist_grad" in r:
-        w = r["wrist_grad"]
-        print("stage-2 training step under bf16 autocast, wrist encoder trained through all 10 frames vs the last 2 "
-              "(wrist_grad_frames=2), batch 16, paper size, interleaved")
-        for name in ("all 10 frames", "last 2 frames"):
-            print(f"  {name:14s} {w[name]['median_step_s']:.2f} s/step ({w[name]['samples_per_s']:.2f} samples/s)")
-        print(f"  speed-up {w['speedup_last2_vs_all']:.2f}x")
+        _print_pair(r["wrist_grad"], "speedup_last2_vs_all",
+                    "stage-2 training step under bf16 autocast, wrist encoder trained through all 10 frames vs the last 2 "
+                    "(wrist_grad_frames=2), batch 16, paper size, interleaved")
+    if "wrist_frozen" in r:
+        _print_pair(r["wrist_frozen"], "speedup_frozen_vs_trained",
+                    "stage-2 training step in float32, wrist encoder trained (last 2 frames) vs frozen with cached features "
+                    "(wrist_encoder_train_steps), batch 16, paper size, caches warm, interleaved")
     if "stages" in r:
         print("training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch 16, interleaved")
         for stage in ("planner", "controller"):

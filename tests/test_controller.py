@@ -370,3 +370,70 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     assert result["windows"] == 12 and result["episodes"] >= 2
     assert np.isfinite([result["nll_own_goal"], result["nll_other_task_goal"]]).all()
     assert result["nll_gap"] == pytest.approx(result["nll_other_task_goal"] - result["nll_own_goal"])
+
+
+def _window_of(policy, batch) -> torch.Tensor:
+    """The dataset frame index of every window position, as forward computes it."""
+    frames = policy._training_frames()
+    index = batch["index"].reshape(-1).long()
+    start, _ = frames.episode_bounds(batch["episode_index"].reshape(-1))
+    t = policy.config.context_length
+    return torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+
+
+def test_wrist_encoder_freezes_after_its_training_steps(robot_demos_root, planner_checkpoint, tmp_path):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), wrist_encoder_train_steps=2, dropout=0.0
+    )
+    batches = [training_batch(policy, robot_demos_root, batch_size=4, seed=s) for s in (1, 2, 3)]
+    batches.append(batches[-1])  # the last batch twice: its second pass finds every frame cached
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-2)
+    wrist_moved, token_moved, encoded = [], [], []
+    for batch in batches:
+        wrist_before = policy.wrist_encoder.project.weight.detach().clone()
+        token_before = policy.token.weight.detach().clone()
+        policy.train()
+        loss, info = policy(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        wrist_moved.append(not torch.equal(wrist_before, policy.wrist_encoder.project.weight))
+        token_moved.append(not torch.equal(token_before, policy.token.weight))
+        encoded.append(info["wrist_frames_encoded"])
+    assert wrist_moved == [True, True, False, False]
+    assert token_moved == [True, True, True, True]
+    assert int(policy.wrist_encoder_steps) == 2 and policy.wrist_encoder_frozen
+    policy.train()
+    assert not policy.wrist_encoder.training  # BatchNorm statistics fixed from the freeze on
+    t = TINY_CONTROLLER["context_length"]
+    assert encoded[:2] == [4 * t, 4 * t]  # trained: every window frame through the encoder
+    assert 0 < encoded[2] <= 4 * t and encoded[3] == 0
+
+    policy.save_pretrained(tmp_path / "frozen")
+    loaded = MimicPlayPolicy.from_pretrained(tmp_path / "frozen")
+    assert int(loaded.wrist_encoder_steps) == 2 and loaded.wrist_encoder_frozen
+    loaded.train()
+    assert not loaded.wrist_encoder.training
+
+
+def test_cached_wrist_features_are_the_frozen_encoders_output(robot_demos_root, planner_checkpoint):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), wrist_encoder_train_steps=0)
+    policy.train()
+    frames = policy._training_frames()
+    first, second = (training_batch(policy, robot_demos_root, batch_size=6, seed=s) for s in (4, 5))
+    key = "observation.images.wrist"
+    policy._wrist_window_features(first[key], _window_of(policy, first), frames)  # fills the cache
+    cached, encoded = policy._wrist_window_features(second[key], _window_of(policy, second), frames)
+    with torch.no_grad():
+        direct = policy.wrist_encoder(second[key].flatten(0, 1)).unflatten(0, cached.shape[:2])
+    assert encoded < cached.shape[0] * cached.shape[1]  # some frames came from the first batch's pass
+    torch.testing.assert_close(cached, direct, atol=1e-4, rtol=1e-4)
+
+
+def test_frozen_wrist_encoder_settings_are_checked():
+    with pytest.raises(ValueError, match="wrist_encoder_train_steps must be >= 0"):
+        MimicPlayConfig(wrist_encoder_train_steps=-1)
+    with pytest.raises(ValueError, match="set one of them only"):
+        MimicPlayConfig(wrist_encoder_train_steps=100, wrist_random_shift_px=2)

@@ -122,6 +122,7 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
             "--policy.type=mimicplay",
             f"--policy.planner_path={planner_out}",  # the run folder works too: resolved to pretrained_model/
             f"--policy.prompt_dataset_root={prompts_root}",
+            "--policy.wrist_encoder_train_steps=2",  # steps 1-2 train it, step 3 (and the resumed 4) do not
             *_controller_args(),
             *_train_args(robot_demos_root, controller_out),
         ]
@@ -147,6 +148,16 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
         [console_script("lerobot-train"), f"--config_path={folder / 'train_config.json'}", "--resume=true", "--steps=4"]
     )
     assert re.search(r"step:4 .*? loss:", log) and (controller_out / "checkpoints" / "000004").is_dir()
+    from safetensors.torch import load_file
+
+    before, after = (
+        load_file(controller_out / "checkpoints" / step / "pretrained_model" / "model.safetensors")
+        for step in ("000003", "000004")
+    )
+    assert int(before["wrist_encoder_steps"]) == int(after["wrist_encoder_steps"]) == 2
+    wrist = [k for k in before if k.startswith("wrist_encoder.")]
+    assert wrist and all(torch.equal(before[k], after[k]) for k in wrist)  # frozen across --resume
+    assert not torch.equal(before["token.weight"], after["token.weight"])  # the rest still trains
 
 
 def test_recipes_parse_as_lerobot_train_configs():

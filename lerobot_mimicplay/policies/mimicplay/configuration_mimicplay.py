@@ -122,6 +122,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # Training only: shift each window's wrist images by up to this many pixels (pad-and-crop, one
     # shift per window; policies/common/augment.py). 0: none (the paper's text names none).
     wrist_random_shift_px: int = 0
+    # Train the wrist encoder for this many training steps, then freeze it (eval mode, no gradient)
+    # and reuse its per-frame features from a cache like the planner's, so later steps train only
+    # the transformer, heads and projections: several times faster per step on a CPU, which buys
+    # more steps for the same time (docs/policies.md, "Frozen wrist encoder"). The count of steps
+    # done is saved in the checkpoint and survives --resume. null: train it throughout (the paper).
+    wrist_encoder_train_steps: int | None = None
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656
@@ -212,6 +218,18 @@ class MimicPlayConfig(PreTrainedConfig):
             )
         if self.wrist_random_shift_px < 0:
             raise ValueError(f"wrist_random_shift_px must be >= 0 (0: no shift), got {self.wrist_random_shift_px}.")
+        if self.wrist_encoder_train_steps is not None:
+            if self.wrist_encoder_train_steps < 0:
+                raise ValueError(
+                    f"wrist_encoder_train_steps must be >= 0 (0: frozen from the start), or null to train the wrist "
+                    f"encoder throughout; got {self.wrist_encoder_train_steps}."
+                )
+            if self.wrist_random_shift_px:
+                raise ValueError(
+                    "wrist_encoder_train_steps caches the frozen wrist encoder's features per frame, which a random "
+                    f"shift of the wrist images (wrist_random_shift_px={self.wrist_random_shift_px}) would make "
+                    "wrong: set one of them only."
+                )
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
         if not self.head_hidden_dims:

@@ -88,6 +88,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
         state_dim = config.input_features[config.state_key].shape[0]
         action_dim = config.output_features[ACTION].shape[0] if ACTION in config.output_features else 7
         self.wrist_encoder = self._image_encoder()
+        if config.wrist_encoder_train_steps is not None:
+            # Training steps the wrist encoder has had; a weight, so a checkpoint (and --resume) keeps it.
+            self.register_buffer("wrist_encoder_steps", torch.zeros((), dtype=torch.long))
         self.proprio = nn.Linear(state_dim, config.proprio_feature_dim)
         self.token = nn.Linear(config.image_feature_dim + config.proprio_feature_dim + conditioning_dim, config.n_embd)
         self.transformer = CausalTransformer(
@@ -107,6 +110,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self._train_repo_id: str | None = None
         self._train_frames: DatasetFrames | None = None
         self._caches: dict[str, FrameFeatureCache] = {}
+        self._wrist_caches: dict[str, FrameFeatureCache] = {}  # frozen wrist encoder's features per frame
+        self._frozen_wrist: dict[str, nn.Module] = {}  # its fused copy (a dict: not a submodule, not saved)
         self._prompts: PromptLibrary | None = None
         self._prompt_banks: dict[int, Tensor] = {}
         self._unscaled_prompts_warned: set[int] = set()
@@ -171,6 +176,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         super().train(mode)
         if self.planner is not None:
             self.planner.eval()  # frozen: dropout off, BatchNorm statistics fixed
+        if self.wrist_encoder_frozen:
+            self.wrist_encoder.eval()
         if mode:
             # Trainable weights will change: inference copies and (GC-BC) prompt banks go stale. The
             # frozen planner's training copies stay valid (LeRobot calls train() at every step).
@@ -180,7 +187,16 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def load_state_dict(self, state_dict: Any, strict: bool = True, assign: bool = False) -> Any:
         result = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self._invalidate_inference_state()
+        self._wrist_caches, self._frozen_wrist = {}, {}  # features of the weights before
+        if self.wrist_encoder_frozen:
+            self.wrist_encoder.eval()
         return result
+
+    @property
+    def wrist_encoder_frozen(self) -> bool:
+        """Whether the wrist encoder has had its `wrist_encoder_train_steps` and is now fixed."""
+        limit = self.config.wrist_encoder_train_steps
+        return limit is not None and int(self.wrist_encoder_steps) >= limit
 
     def _invalidate_inference_state(self, keep_frozen: bool = False) -> None:
         self._stand_ins = {k: v for k, v in self._stand_ins.items() if keep_frozen and k == "train"}
@@ -319,7 +335,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
-        wrist_features = self._wrist_window_features(wrist)
+        wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
         hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning))
         params = self.action_head(self.head(hidden))
         nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
@@ -328,23 +344,74 @@ class MimicPlayPolicy(PreTrainedPolicy):
         per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
         loss = (nll * keep).sum() / keep.sum().clamp(min=1)
         info = {"action_nll": loss.item(), "planner_frames_encoded": float(encoded)}
+        if cfg.wrist_encoder_train_steps is not None:
+            info["wrist_frames_encoded"] = float(wrist_encoded)
+            self._count_wrist_training_step()
         return (per_sample if reduction == "none" else loss), info
 
-    def _wrist_window_features(self, wrist: Tensor) -> Tensor:
-        """Wrist features (B, T, F) of a window, shifted at random in training if
-        `wrist_random_shift_px` says so; with `wrist_grad_frames` = k only the last k frames
-        carry gradient. Two encoder calls then normalise their BatchNorm batches separately (the
-        no-gradient frames in train mode too), as ghost batches would."""
+    def _count_wrist_training_step(self) -> None:
+        """One more training step for a wrist encoder that is still trained; freeze it at the limit."""
+        if not (self.training and torch.is_grad_enabled()) or self.wrist_encoder_frozen:
+            return
+        self.wrist_encoder_steps += 1
+        if self.wrist_encoder_frozen:
+            logger.info(
+                "mimicplay: the wrist encoder had its %d training steps; it is frozen from now on and its features "
+                "are cached per frame (wrist_encoder_train_steps).", self.config.wrist_encoder_train_steps,
+            )
+            self.wrist_encoder.eval()
+
+    def _wrist_window_features(self, wrist: Tensor, window: Tensor, frames: DatasetFrames) -> tuple[Tensor, int]:
+        """Wrist features (B, T, F) of a window and how many frames went through the encoder.
+
+        Shifted at random in training if `wrist_random_shift_px` says so; with `wrist_grad_frames` =
+        k only the last k frames carry gradient. Two encoder calls then normalise their BatchNorm
+        batches separately (the no-gradient frames in train mode too), as ghost batches would.
+        Once the encoder is frozen (`wrist_encoder_train_steps`), features come from a per-frame
+        cache keyed by the dataset index of each window frame (`window`)."""
         b, t = wrist.shape[:2]
+        if self.wrist_encoder_frozen:
+            return self._cached_wrist_features(wrist, window, frames)
         if self.training and self.config.wrist_random_shift_px:
             wrist = random_shift(wrist, self.config.wrist_random_shift_px)
         k = self.config.wrist_grad_frames
         if k is None or k >= t or not torch.is_grad_enabled():
-            return self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t))
+            return self.wrist_encoder(wrist.flatten(0, 1)).unflatten(0, (b, t)), b * t
         with torch.no_grad():
             early = self.wrist_encoder(wrist[:, : t - k].flatten(0, 1)).unflatten(0, (b, t - k))
         late = self.wrist_encoder(wrist[:, t - k :].flatten(0, 1)).unflatten(0, (b, k))
-        return torch.cat([early, late], dim=1)
+        return torch.cat([early, late], dim=1), b * t
+
+    def _cached_wrist_features(self, wrist: Tensor, window: Tensor, frames: DatasetFrames) -> tuple[Tensor, int]:
+        """Frozen wrist features (B, T, F): frames never seen before are encoded from the batch's
+        images (every window frame is in it), the rest looked up."""
+        b, t = window.shape
+        key = str(frames.root)
+        if key not in self._wrist_caches:
+            self._wrist_caches[key] = FrameFeatureCache(frames.index_capacity, 1, self.config.image_feature_dim, wrist.device)
+        cache = self._wrist_caches[key]
+        flat = window.flatten()
+        todo = cache.missing(flat)
+        if len(todo):
+            first_position: dict[int, int] = {}
+            for position, frame in enumerate(flat.tolist()):
+                first_position.setdefault(frame, position)
+            rows = torch.tensor([first_position[int(i)] for i in todo.tolist()], device=wrist.device)
+            images = wrist.flatten(0, 1)[rows]
+            encoder = self._frozen_wrist_encoder()
+            with torch.no_grad():
+                encoded = torch.cat([encoder(images[i : i + ENCODE_CHUNK]) for i in range(0, len(images), ENCODE_CHUNK)])
+            cache.store(todo, encoded[:, None])
+        cache.count(len(flat), len(todo))
+        return cache.lookup(flat)[:, 0].unflatten(0, (b, t)), len(todo)
+
+    def _frozen_wrist_encoder(self) -> nn.Module:
+        """The frozen wrist encoder for the cache, fused like the planner's training stand-ins."""
+        if "wrist" not in self._frozen_wrist:
+            device = next(self.parameters()).device
+            acceleration = resolve_acceleration(self.config.inference_acceleration, device)
+            self._frozen_wrist["wrist"] = inference_copy(self.wrist_encoder, "none" if acceleration == "none" else "fused")
+        return self._frozen_wrist["wrist"]
 
     def _window_features(
         self, batch: dict[str, Any], frames: DatasetFrames, window: Tensor, goal_index: Tensor
