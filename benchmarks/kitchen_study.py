@@ -285,6 +285,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--eval-episodes", type=int, default=20)
     parser.add_argument("--recovery-pushes-hz", type=float, default=0.0,
                         help="robot demos with recovery pushes (pushes per second; 0: none), in folders of their own")
+    parser.add_argument(
+        "--stage2-recipe", default=None, metavar="STEM",
+        help="an experiment: train every MimicPlay controller with configs/policy/STEM.json instead of "
+        "controller_RECIPE.json; needs a results file of its own (--results) and is best run in a work dir "
+        "of its own",
+    )
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument(
         "--retrain-stale", action="store_true",
@@ -312,6 +318,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.render_only:
         render_only(args.results)
         return
+    if args.stage2_recipe is not None:
+        if args.results.resolve() == RESULTS.resolve():
+            parser.error(f"--stage2-recipe {args.stage2_recipe} is an experiment: its cells would mix with the "
+                         f"study's in {RESULTS}; pass --results PATH (e.g. benchmarks/results/kitchen_{args.stage2_recipe}.json)")
+        if not (REPO / "configs" / "policy" / f"{args.stage2_recipe}.json").exists():
+            parser.error(f"--stage2-recipe: configs/policy/{args.stage2_recipe}.json does not exist")
     if args.stop_after is not None and args.stop_after <= 0:
         parser.error(f"--stop-after must be a positive number of minutes, not {args.stop_after}")
     deadline = None if args.stop_after is None else time.monotonic() + 60.0 * args.stop_after
@@ -337,6 +349,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
         work_dir=args.work_dir, recipe=args.recipe, demos_per_task=args.demos_per_task,
         human_play_minutes=args.human_play_minutes, eval_episodes=args.eval_episodes,
         configs_dir=REPO / "configs" / "policy", recovery_pushes_hz=args.recovery_pushes_hz,
+        stage2_recipe=args.stage2_recipe,
     )
     log_dir = settings.work_dir / "logs"
     needed = study.datasets_needed(methods)
@@ -366,7 +379,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
         "recipe": args.recipe, "git_commit": commit, **machine,
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
-        "recovery_pushes_hz": args.recovery_pushes_hz,
+        "recovery_pushes_hz": args.recovery_pushes_hz, "stage2_recipe": args.stage2_recipe,
     }
     readme = REPO / "README.md" if args.results.resolve() == RESULTS.resolve() else None
 

@@ -210,6 +210,24 @@ def test_dry_run_prints_the_commands(tmp_path, published_elsewhere):
         assert "unfinished in" in result.stderr and results_path.read_text() == before
 
 
+def test_an_experiments_stage2_recipe_replaces_the_controllers_and_needs_its_own_results(tmp_path):
+    command = [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "mimicplay_0_human,gcbc_trans",
+               "--work-dir", str(tmp_path / "work"), "--stage2-recipe", "controller_cpu_frozen_wrist", "--dry-run"]
+    refused = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert refused.returncode != 0 and "pass --results PATH" in refused.stderr
+    result = subprocess.run([*command, "--results", str(tmp_path / "kitchen_frozen.json")], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    trainings = [line for line in result.stdout.splitlines() if "lerobot-train" in line]
+    controllers = [line for line in trainings if line.split("--output_dir=")[1].split()[0].endswith("/controller")]
+    assert any("controller_cpu_frozen_wrist.json" in line and "mimicplay_0_human" in line for line in controllers)
+    assert any("gcbc_cpu.json" in line and "gcbc_trans" in line for line in controllers)  # GC-BC keeps its recipe
+    assert not any("configs/policy/controller_cpu.json" in line for line in trainings)
+    missing = subprocess.run([*command[:-3], "--stage2-recipe", "no_such_recipe", "--results", str(tmp_path / "k.json"),
+                              "--dry-run"], capture_output=True, text=True, timeout=120)
+    assert missing.returncode != 0 and "no_such_recipe.json does not exist" in missing.stderr
+
+
 def test_data_only_prints_the_data_commands_and_no_training(tmp_path):
     result = subprocess.run(
         [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "act", "--work-dir",

@@ -41,6 +41,9 @@ class StudySettings:
     # Robot demos with recovery pushes (datagen/expert.py, DART's idea), pushes per second; 0: none.
     # Their datasets get folders of their own, so demos with and without pushes never mix.
     recovery_pushes_hz: float = 0.0
+    # An experiment's stage-2 recipe (a file stem in configs_dir) in place of `controller_{recipe}`
+    # for every MimicPlay controller; None: the study's own. GC-BC and LeRobot's policies keep theirs.
+    stage2_recipe: str | None = None
 
     def data(self, name: str) -> Path:
         """The folder of dataset `name` (a logical name: `robot_demos`, `human_play`, ...)."""
@@ -246,7 +249,10 @@ def cell_steps(settings: StudySettings, method: Method, seed: int) -> list[Step]
             controller_args.append(f"--policy.planner_path={trained_model(planner_dir)}")
         if method.controller_config in PROMPTED:
             controller_args.append(f"--policy.prompt_dataset_root={settings.data('prompts') / 'robot'}")
-        steps.append(train_step(settings, "controller", method.controller_config, method.robot_data, controller_dir, seed, controller_args))
+        config = method.controller_config
+        if settings.stage2_recipe is not None and config == CONTROLLER:
+            config = settings.stage2_recipe
+        steps.append(train_step(settings, "controller", config, method.robot_data, controller_dir, seed, controller_args))
     steps.extend(eval_step(settings, method, seed, task) for task in ALL_TASKS)
     return steps
 
