@@ -220,6 +220,8 @@ def _to_float(batch: dict, dataset) -> dict:
 def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import window_frame_indices
+
     planner_folder = _shared_planner(data, work)
     results = {}
     policies = {}
@@ -240,7 +242,7 @@ def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: in
             index = batch["index"].reshape(-1).long().cpu()
             start, end = frames.episode_bounds(batch["episode_index"])
             t = cache_policy.config.context_length
-            window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+            window = window_frame_indices(index, start, t)
             goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
             cache_policy._window_features(batch, frames, window, goal)
     warm_s = time.perf_counter() - warm_start
@@ -263,7 +265,7 @@ def bench_training(data: dict[str, Path], work: Path, steps: int, batch_size: in
         index = batch["index"].reshape(-1).long().cpu()
         start, end = frames.episode_bounds(batch["episode_index"])
         t = cache_policy.config.context_length
-        window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+        window = window_frame_indices(index, start, t)
         goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
         with torch.no_grad():
             for reuse, policy in policies.items():
@@ -480,6 +482,8 @@ def _warm_caches(policy, root: Path, batch_size: int) -> float:
     as the first epoch of a training run fills them; returns its seconds."""
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import window_frame_indices
+
     dataset, loader = _loader(policy, root, batch_size, 1)
     pre, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
     frames = policy._training_frames()
@@ -490,7 +494,7 @@ def _warm_caches(policy, root: Path, batch_size: int) -> float:
             batch = pre(_to_float(raw, dataset))
             index = batch["index"].reshape(-1).long().cpu()
             start, end = frames.episode_bounds(batch["episode_index"])
-            window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+            window = window_frame_indices(index, start, t)
             goal = torch.minimum(index + torch.randint(20, 61, index.shape), end - 1)
             policy._window_features(batch, frames, window, goal)
             if policy.wrist_encoder_frozen:

@@ -23,7 +23,7 @@ from policy_data import (  # noqa: F401  (fixtures)
 from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, OBS_ROBOT_STATE
 from lerobot_mimicplay.hub import LocalPathError
 from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig, StepDecaySchedulerConfig
-from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy
+from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy, window_frame_indices
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -377,8 +377,7 @@ def _window_of(policy, batch) -> torch.Tensor:
     frames = policy._training_frames()
     index = batch["index"].reshape(-1).long()
     start, _ = frames.episode_bounds(batch["episode_index"].reshape(-1))
-    t = policy.config.context_length
-    return torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+    return window_frame_indices(index, start, policy.config.context_length)
 
 
 def test_wrist_encoder_freezes_after_its_training_steps(robot_demos_root, planner_checkpoint, tmp_path):

@@ -322,7 +322,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         frames = self._training_frames()
         index = batch["index"].reshape(-1).long().cpu()
         start, end = frames.episode_bounds(batch["episode_index"].reshape(-1))
-        window = torch.maximum(index[:, None] + torch.arange(1 - t, 1)[None, :], start[:, None])
+        window = window_frame_indices(index, start, t)
         if GOAL_INDEX in batch:
             goal_index = batch[GOAL_INDEX].reshape(-1).long().cpu()
             if len(goal_index) != b or goal_index.min() < 0 or goal_index.max() >= frames.num_frames:
@@ -630,6 +630,13 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """A chunk of one action (B, 1, action_dim); advances the episode state like select_action."""
         return self.select_action(batch)[:, None]
+
+
+def window_frame_indices(index: Tensor, episode_start: Tensor, length: int) -> Tensor:
+    """Dataset frame index of every position of the `length`-step windows ending at `index` (B,),
+    clamped at the episode start as LeRobot pads a window there: (B, length). The key of both
+    feature caches."""
+    return torch.maximum(index[:, None] + torch.arange(1 - length, 1)[None, :], episode_start[:, None])
 
 
 def mean_episode_lengths(dataset_meta: Any) -> dict[str, float]:
