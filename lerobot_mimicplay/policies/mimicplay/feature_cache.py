@@ -17,6 +17,15 @@ import torch
 from torch import Tensor
 
 
+def first_positions(frames: Tensor) -> dict[int, int]:
+    """Each frame index's first position in `frames` (flattened): where a cache miss can take the
+    frame's image from a batch whose windows already hold it, instead of decoding it again."""
+    positions: dict[int, int] = {}
+    for position, frame in enumerate(frames.flatten().tolist()):
+        positions.setdefault(frame, position)
+    return positions
+
+
 class FrameFeatureCache:
     """Dense per-frame store: `features[i]` is valid where `filled[i]`."""
 

@@ -41,7 +41,7 @@ from lerobot_mimicplay.policies.common.bf16_inference import Bf16Copy, GroupedEn
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import LatentPlanner, mlp, module_key
 
 from .configuration_mimicplay import MimicPlayConfig
-from .feature_cache import FrameFeatureCache
+from .feature_cache import FrameFeatureCache, first_positions
 from .gpt import CausalTransformer
 from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
 from .processor_mimicplay import PACKED_LAYOUT_KEY, SPLIT_PACKED_STATE_STEP, packed_layout
@@ -393,9 +393,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         flat = window.flatten()
         todo = cache.missing(flat)
         if len(todo):
-            first_position: dict[int, int] = {}
-            for position, frame in enumerate(flat.tolist()):
-                first_position.setdefault(frame, position)
+            first_position = first_positions(flat)
             rows = torch.tensor([first_position[int(i)] for i in todo.tolist()], device=wrist.device)
             images = wrist.flatten(0, 1)[rows]
             encoder = self._frozen_wrist_encoder()
@@ -452,9 +450,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         them (already decoded by the loader) and decoding the rest (goal frames) from disk."""
         if len(todo) == 0:
             return torch.zeros(0, len(self.conditioning_keys), self.view_feature_dim, device=device)
-        first_position: dict[int, int] = {}
-        for position, frame in enumerate(window_flat.tolist()):
-            first_position.setdefault(frame, position)
+        first_position = first_positions(window_flat)
         from_batch = [i for i, frame in enumerate(todo.tolist()) if frame in first_position]
         from_disk = [i for i, frame in enumerate(todo.tolist()) if frame not in first_position]
         images = {}
