@@ -321,3 +321,41 @@ def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_pl
     assert gmm["oracle_goal_line_error_m"] < 0.5 * gmm["stay_error_m"]
     mse = accuracy.planner_accuracy(mse_planner_checkpoint, robot_demos_root, frames=6, horizon=4)
     assert mse["prediction_error_m"] > 0 and "heaviest_mode_error_m" not in mse
+
+
+def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossless(planner_checkpoint, tmp_path):
+    from policy_data import make_robot_demos
+
+    shift = _benchmark("frame_format_shift")
+    lossless_root = make_robot_demos(tmp_path / "lossless", episodes=2, frames_per_episode=20)
+    video_root = make_robot_demos(tmp_path / "video", episodes=2, frames_per_episode=20, use_videos=True)
+    lossless, video = shift.open_pair(lossless_root, video_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    with pytest.raises(ValueError, match="--no-videos"):
+        shift.open_pair(video_root, lossless_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    index = shift.spread_frames(lossless.episode_ranges(), 6, max(shift.STEPS_OF_MOTION))
+    assert len(index) == 6 and all(any(s <= i < e - 5 for s, e in lossless.episode_ranges()) for i in index)
+
+    images = shift.image_shift(lossless, video, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], index)
+    for figures in images.values():  # lossy, but the same pictures
+        assert 0 < figures["mean_abs_255"] < 40 and 15 < figures["psnr_db"] < 100
+    same = shift.image_shift(lossless, lossless, [OBS_IMAGE_LEFT], index)[OBS_IMAGE_LEFT]
+    assert same["mean_abs_255"] == 0 and same["p99_abs_255"] == 0
+
+    planner = shift.planner_shift(planner_checkpoint, lossless, video, index, horizon=4)
+    assert planner["feature_shift"] > 0 and planner["plan_shift"] > 0 and planner["feature_motion_1_steps"] > 0
+    assert set(planner["accuracy"]) == {"lossless", "video"}
+    unchanged = shift.planner_shift(planner_checkpoint, lossless, lossless, index, horizon=4)
+    assert unchanged["feature_shift"] == 0 and unchanged["plan_shift"] == 0 and unchanged["trajectory_shift_cm"] == 0
+
+
+def test_frame_format_shift_refuses_datasets_that_are_not_the_same_episodes(tmp_path):
+    from policy_data import make_robot_demos
+
+    shift = _benchmark("frame_format_shift")
+    first = make_robot_demos(tmp_path / "first", episodes=2, frames_per_episode=20)
+    other_seed = make_robot_demos(tmp_path / "other", episodes=2, frames_per_episode=20, seed=1)
+    fewer = make_robot_demos(tmp_path / "fewer", episodes=1, frames_per_episode=20)
+    with pytest.raises(ValueError, match="different effector paths"):
+        shift.open_pair(first, other_seed, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+    with pytest.raises(ValueError, match="same episodes"):
+        shift.open_pair(first, fewer, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
