@@ -9,12 +9,15 @@ the policy its clean renders. This measures that gap on the same episodes stored
 - with `--planner`: how far the planner's per-view features, its latent plan and its decoded
   trajectory (heaviest mode) move between the two, each against the change that one and five
   control steps (50 and 250 ms) of the episode itself cause in the lossless frames, and the
-  trajectory NLL and heaviest-mode error on each (benchmarks/planner_accuracy.py).
+  trajectory NLL and heaviest-mode error on each (benchmarks/planner_accuracy.py);
+- with `--controller`: a stage-2 checkpoint's per-window action NLL on each, same windows and goals
+  (benchmarks/controller_goal_use.py; it needs episodes of two tasks or more).
 
-    mimicplay-generate robot-demos --root OUT/lossless --tasks task_1 --episodes-per-task 1 --seed 0 --no-videos
-    mimicplay-generate robot-demos --root OUT/video --tasks task_1 --episodes-per-task 1 --seed 0
+    mimicplay-generate robot-demos --root OUT/lossless --tasks task_1,task_2 --episodes-per-task 1 --seed 0 --no-videos
+    mimicplay-generate robot-demos --root OUT/video --tasks task_1,task_2 --episodes-per-task 1 --seed 0
     python benchmarks/frame_format_shift.py --lossless OUT/lossless --video OUT/video \
-        --planner RUN/planner/checkpoints/last/pretrained_model --json shift.json
+        --planner RUN/planner/checkpoints/last/pretrained_model \
+        --controller RUN/controller/checkpoints/last/pretrained_model --json shift.json
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from controller_goal_use import goal_use, load_controller  # noqa: E402
 from planner_accuracy import planner_accuracy  # noqa: E402
 
 STEPS_OF_MOTION = (1, 5)  # the episode's own change over this many control steps is the yardstick
@@ -104,12 +108,24 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
     return result
 
 
+def controller_shift(controller_folder: Path, lossless_root: Path, video_root: Path, windows: int, seed: int = 0) -> dict:
+    """Action NLL of a stage-2 checkpoint on the same windows and goals, read from either format."""
+    policy, pre = load_controller(controller_folder)
+    result: dict = {"controller": str(controller_folder)}
+    for name, root in (("lossless", lossless_root), ("video", video_root)):
+        torch.manual_seed(seed)
+        result[name] = goal_use(policy, pre, root, windows, batch_size=16, seed=seed)
+    result["nll_lossless_minus_video"] = result["lossless"]["nll_own_goal"] - result["video"]["nll_own_goal"]
+    return result
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--lossless", type=Path, required=True, help="dataset generated with --no-videos (PNG frames)")
     parser.add_argument("--video", type=Path, required=True, help="the same episodes stored as video (the default)")
     parser.add_argument("--planner", type=Path, help="a mimicplay_planner pretrained_model folder (optional)")
-    parser.add_argument("--frames", type=int, default=120)
+    parser.add_argument("--controller", type=Path, help="a stage-2 (mimicplay) pretrained_model folder (optional)")
+    parser.add_argument("--frames", type=int, default=120, help="frames (planner) and windows (controller) compared")
     parser.add_argument("--goal-horizon", type=int, default=None, help="default: middle of the planner's training range")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
@@ -134,6 +150,11 @@ def main() -> None:
         for name, accuracy in shift["accuracy"].items():
             print(f"{name}: heaviest mode {accuracy.get('heaviest_mode_error_m', float('nan')) * 100:.1f} cm off, "
                   f"trajectory NLL {accuracy.get('trajectory_nll', float('nan')):.1f}")
+    if args.controller is not None:
+        shift = controller_shift(args.controller, args.lossless, args.video, args.frames)
+        result["controller"] = shift
+        print(f"controller action NLL: lossless {shift['lossless']['nll_own_goal']:.3f}, video "
+              f"{shift['video']['nll_own_goal']:.3f} (its training data's format), over {shift['video']['windows']} windows")
     if args.json:
         args.json.write_text(json.dumps(result, indent=2))
 

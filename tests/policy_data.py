@@ -247,6 +247,22 @@ def tiny_controller_policy(dataset_root: Path, **overrides):
     return make_policy(config, ds_meta=meta)
 
 
+def saved_controller_checkpoint(dataset_root: Path, planner_folder: Path, folder: Path, seed: int = 0) -> Path:
+    """A tiny untrained stage-2 checkpoint folder with its processors, as lerobot-train saves one."""
+    import torch
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.policies.factory import make_pre_post_processors
+
+    torch.manual_seed(seed)
+    policy = tiny_controller_policy(dataset_root, planner_path=str(planner_folder))
+    policy.save_pretrained(folder)
+    stats = LeRobotDataset(f"local/{dataset_root.name}", root=dataset_root).meta.stats
+    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
+    pre.save_pretrained(folder)
+    post.save_pretrained(folder)
+    return folder
+
+
 def training_batch(policy, dataset_root: Path, batch_size: int = 4, seed: int = 0) -> dict:
     """One preprocessed batch exactly as lerobot-train builds it (delta timestamps, uint8 -> float,
     the policy's own preprocessor)."""

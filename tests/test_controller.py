@@ -16,6 +16,7 @@ from policy_data import (  # noqa: F401  (fixtures)
     planner_checkpoint,
     prompts_root,
     robot_demos_root,
+    saved_controller_checkpoint,
     tiny_controller_policy,
     training_batch,
 )
@@ -342,8 +343,6 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     import importlib.util
 
     import numpy as np
-    from lerobot.datasets import LeRobotDataset
-    from lerobot.policies.factory import make_pre_post_processors
 
     spec = importlib.util.spec_from_file_location("controller_goal_use", REPO / "benchmarks" / "controller_goal_use.py")
     script = importlib.util.module_from_spec(spec)
@@ -357,14 +356,7 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     assert script.window_starts(bounds, 5, None).tolist() == [0, 12, 24, 37, 49]
     assert script.window_starts(bounds, 8, 5).tolist() == [0, 4, 10, 14, 30, 34, 40, 44]
 
-    torch.manual_seed(0)
-    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))
-    folder = tmp_path / "pretrained_model"
-    policy.save_pretrained(folder)
-    stats = LeRobotDataset("local/robot_demos", root=robot_demos_root).meta.stats
-    pre, post = make_pre_post_processors(policy.config, dataset_stats=stats)
-    pre.save_pretrained(folder)
-    post.save_pretrained(folder)
+    folder = saved_controller_checkpoint(robot_demos_root, planner_checkpoint, tmp_path / "pretrained_model")
     loaded, loaded_pre = script.load_controller(folder)
     result = script.goal_use(loaded, loaded_pre, robot_demos_root, windows=12, batch_size=4, seed=0)
     assert result["windows"] == 12 and result["episodes"] >= 2

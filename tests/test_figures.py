@@ -324,7 +324,7 @@ def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_pl
 
 
 def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossless(planner_checkpoint, tmp_path):
-    from policy_data import make_robot_demos
+    from policy_data import make_robot_demos, saved_controller_checkpoint
 
     shift = _benchmark("frame_format_shift")
     lossless_root = make_robot_demos(tmp_path / "lossless", episodes=2, frames_per_episode=20)
@@ -346,6 +346,13 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
     assert set(planner["accuracy"]) == {"lossless", "video"}
     unchanged = shift.planner_shift(planner_checkpoint, lossless, lossless, index, horizon=4)
     assert unchanged["feature_shift"] == 0 and unchanged["plan_shift"] == 0 and unchanged["trajectory_shift_cm"] == 0
+
+    controller = saved_controller_checkpoint(lossless_root, planner_checkpoint, tmp_path / "controller")
+    actions = shift.controller_shift(controller, lossless_root, video_root, windows=8)
+    assert actions["lossless"]["windows"] == actions["video"]["windows"] == 8
+    assert actions["nll_lossless_minus_video"] != 0  # the frames differ, so the NLL does
+    same_frames = shift.controller_shift(controller, lossless_root, lossless_root, windows=8)
+    assert same_frames["nll_lossless_minus_video"] == pytest.approx(0, abs=1e-6)  # same windows, same goals
 
 
 def test_frame_format_shift_refuses_datasets_that_are_not_the_same_episodes(tmp_path):
