@@ -82,9 +82,10 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
     def norm(x: torch.Tensor) -> float:
         return float(x.flatten(1).norm(dim=-1).mean())
 
-    def heaviest(plans: torch.Tensor) -> torch.Tensor:
+    def heaviest(plans: torch.Tensor, effector: torch.Tensor = now) -> torch.Tensor:
+        """World positions (N, P, 3) of the heaviest mode (the MSE head's output for no-GMM planners)."""
         with torch.no_grad():
-            out = policy.planner.trajectory_distribution(plans, now)
+            out = policy.planner.trajectory_distribution(plans, effector)
         if isinstance(out, torch.Tensor):
             return out.unflatten(-1, (-1, 3))
         means = out.means.unflatten(-1, (policy.config.trajectory_points, 3))
@@ -102,6 +103,9 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
         moved_plans = latent_plans(policy, lossless, later, goal)
         result[f"feature_motion_{steps}_steps"] = norm(moved_features - features["lossless"])
         result[f"plan_motion_{steps}_steps"] = norm(moved_plans - plans["lossless"])
+        moved_now = torch.from_numpy(lossless.effector(later)).float()
+        moved_trajectory = heaviest(moved_plans, moved_now) - heaviest(plans["lossless"])
+        result[f"trajectory_motion_{steps}_steps_cm"] = 100.0 * float(moved_trajectory.norm(dim=-1).mean())
     frames = len(index)
     result["accuracy"] = {name: planner_accuracy(planner_folder, source.root, frames, horizon)
                           for name, source in (("lossless", lossless), ("video", video))}
@@ -146,7 +150,9 @@ def main() -> None:
         for what in ("feature", "plan"):
             motion = ", ".join(f"{shift[f'{what}_motion_{s}_steps']:.3f} over {s} step(s)" for s in STEPS_OF_MOTION)
             print(f"{what}s: video vs lossless {shift[f'{what}_shift']:.3f}; the episode's own change {motion}")
-        print(f"decoded trajectory (heaviest mode) moves {shift['trajectory_shift_cm']:.2f} cm between the formats")
+        motion = ", ".join(f"{shift[f'trajectory_motion_{s}_steps_cm']:.2f} cm over {s} step(s)" for s in STEPS_OF_MOTION)
+        print(f"decoded trajectory (heaviest mode): video vs lossless {shift['trajectory_shift_cm']:.2f} cm; "
+              f"the episode's own change {motion}")
         for name, accuracy in shift["accuracy"].items():
             print(f"{name}: heaviest mode {accuracy.get('heaviest_mode_error_m', float('nan')) * 100:.1f} cm off, "
                   f"trajectory NLL {accuracy.get('trajectory_nll', float('nan')):.1f}")

@@ -343,6 +343,7 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
 
     planner = shift.planner_shift(planner_checkpoint, lossless, video, index, horizon=4)
     assert planner["feature_shift"] > 0 and planner["plan_shift"] > 0 and planner["feature_motion_1_steps"] > 0
+    assert planner["trajectory_motion_5_steps_cm"] > 0
     assert set(planner["accuracy"]) == {"lossless", "video"}
     unchanged = shift.planner_shift(planner_checkpoint, lossless, lossless, index, horizon=4)
     assert unchanged["feature_shift"] == 0 and unchanged["plan_shift"] == 0 and unchanged["trajectory_shift_cm"] == 0
