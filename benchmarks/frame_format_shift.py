@@ -10,6 +10,8 @@ the policy its clean renders. This measures that gap on the same episodes stored
   trajectory (heaviest mode) move between the two, each against the change that one and five
   control steps (50 and 250 ms) of the episode itself cause in the lossless frames, and the
   trajectory NLL and heaviest-mode error on each (benchmarks/planner_accuracy.py);
+- with `--decoders`: whether LeRobot's two video decoders (PyAV, and torchcodec where FFmpeg's
+  libraries load) give the same frames, since which one a run used depends on the machine;
 - with `--controller`: a stage-2 checkpoint's per-window action NLL on each, same windows and goals
   (benchmarks/controller_goal_use.py; it needs episodes of two tasks or more).
 
@@ -112,6 +114,19 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
     return result
 
 
+def decoder_agreement(video_root: Path, keys: list[str], index: np.ndarray) -> dict:
+    """Largest pixel difference (0-255) between the PyAV and torchcodec decodings of the same frames."""
+    from lerobot_mimicplay.policies.common.frames import DatasetFrames
+
+    try:
+        import torchcodec.decoders  # noqa: F401  (fails where FFmpeg's shared libraries are missing)
+    except (ImportError, OSError, RuntimeError) as err:
+        return {"torchcodec": f"unavailable ({type(err).__name__})"}
+    pyav, torchcodec = (DatasetFrames(video_root, video_backend=name) for name in ("pyav", "torchcodec"))
+    rows = torch.from_numpy(index)
+    return {key: float((pyav.images(key, rows) - torchcodec.images(key, rows)).abs().max() * 255.0) for key in keys}
+
+
 def controller_shift(controller_folder: Path, lossless_root: Path, video_root: Path, windows: int, seed: int = 0) -> dict:
     """Action NLL of a stage-2 checkpoint on the same windows and goals, read from either format."""
     policy, pre = load_controller(controller_folder)
@@ -129,6 +144,7 @@ def main() -> None:
     parser.add_argument("--video", type=Path, required=True, help="the same episodes stored as video (the default)")
     parser.add_argument("--planner", type=Path, help="a mimicplay_planner pretrained_model folder (optional)")
     parser.add_argument("--controller", type=Path, help="a stage-2 (mimicplay) pretrained_model folder (optional)")
+    parser.add_argument("--decoders", action="store_true", help="compare PyAV's and torchcodec's frames of --video")
     parser.add_argument("--frames", type=int, default=120, help="frames (planner) and windows (controller) compared")
     parser.add_argument("--goal-horizon", type=int, default=None, help="default: middle of the planner's training range")
     parser.add_argument("--json", type=Path)
@@ -144,6 +160,9 @@ def main() -> None:
     for key, figures in result["images"].items():
         print(f"{key}: PSNR {figures['psnr_db']:.1f} dB, mean |diff| {figures['mean_abs_255']:.2f}, "
               f"p99 |diff| {figures['p99_abs_255']:.0f} (0-255)")
+    if args.decoders:
+        result["decoders"] = decoder_agreement(args.video, list(video.frames.meta.camera_keys), index)
+        print(f"PyAV vs torchcodec, largest difference (0-255): {result['decoders']}")
     if args.planner is not None:
         shift = planner_shift(args.planner, lossless, video, index, args.goal_horizon)
         result["planner"] = shift

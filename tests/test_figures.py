@@ -341,6 +341,14 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
     same = shift.image_shift(lossless, lossless, [OBS_IMAGE_LEFT], index)[OBS_IMAGE_LEFT]
     assert same["mean_abs_255"] == 0 and same["p99_abs_255"] == 0
 
+    decoders = shift.decoder_agreement(video_root, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], index)
+    try:
+        import torchcodec.decoders  # noqa: F401
+    except (ImportError, OSError, RuntimeError):
+        assert decoders["torchcodec"].startswith("unavailable")
+    else:  # both decode the same AV1 stream to the same pixels
+        assert decoders == {OBS_IMAGE_LEFT: 0.0, OBS_IMAGE_RIGHT: 0.0}
+
     planner = shift.planner_shift(planner_checkpoint, lossless, video, index, horizon=4)
     assert planner["feature_shift"] > 0 and planner["plan_shift"] > 0 and planner["feature_motion_1_steps"] > 0
     assert planner["trajectory_motion_5_steps_cm"] > 0

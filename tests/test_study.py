@@ -499,6 +499,15 @@ def test_machine_settings_and_new_unset_fields_are_not_drift(tmp_path):
     config.write_text(json.dumps({"policy": {"device": "cpu", "use_amp": False, "flag": 1}}))
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == ["policy.flag: 1 -> true"]
 
+    # The video decoder LeRobot picks is the machine's (torchcodec where FFmpeg's libraries load,
+    # else PyAV): a run trained with the other one is not stale.
+    real = REPO / "configs" / "policy" / "planner_cpu.json"
+    trained = provenance.lerobot_train_config(real)
+    here = trained["dataset"]["video_backend"]
+    trained["dataset"]["video_backend"] = "pyav" if here != "pyav" else "torchcodec"
+    config.write_text(json.dumps(trained))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={real}"], out) == []
+
 
 def test_a_field_deleted_from_a_recipe_is_drift_where_its_default_differs(tmp_path):
     """planner_cpu states gmm_modes; a run trained when it said 3 is stale once the line is deleted

@@ -48,8 +48,11 @@ def command_overrides(command: list[str]) -> set[str]:
 
 
 # Settings of the machine, not of the recipe: LeRobot moves `device` off "cuda" where there is none
-# (and turns `use_amp` off on mps), so a GPU recipe run on a CPU must not look changed.
-MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp"})
+# (and turns `use_amp` off on mps), so a GPU recipe run on a CPU must not look changed. The video
+# decoder LeRobot defaults to is torchcodec where its FFmpeg libraries load, else PyAV; both give
+# bit-identical frames of the study's AV1 videos (docs/benchmark.md, "Video storage"), so a run
+# resumed on a machine with the other decoder trains on the same data.
+MACHINE_FIELDS = frozenset({"policy.device", "policy.use_amp", "dataset.video_backend"})
 # Bookkeeping of a run, not of its model: how often it logs and saves a checkpoint, where it
 # reports. A recipe that saves more often (to lose less when stopped) trains the same model.
 # How the data is loaded (the sampler runs in the main process, so workers do not reorder it),
