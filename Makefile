@@ -26,6 +26,7 @@ $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
 	tools/ensure_gl.sh $(PY)
+	tools/ensure_ffmpeg.sh $(PY)
 	@touch $(STAMP)
 
 install: $(STAMP)
