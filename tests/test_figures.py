@@ -375,3 +375,21 @@ def test_frame_format_shift_refuses_datasets_that_are_not_the_same_episodes(tmp_
         shift.open_pair(first, other_seed, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
     with pytest.raises(ValueError, match="same episodes"):
         shift.open_pair(first, fewer, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
+
+
+def test_decoding_benchmark_reads_current_frames_windows_and_goals_of_each_variant(tmp_path):
+    from policy_data import make_robot_demos
+
+    bench = _benchmark("bench_decoding")
+    lossless = make_robot_demos(tmp_path / "lossless", episodes=2, frames_per_episode=20)
+    video = make_robot_demos(tmp_path / "video", episodes=2, frames_per_episode=20, use_videos=True)
+    chosen = bench.variants(video, lossless)
+    assert chosen["video, PyAV"] == (video, "pyav") and chosen["lossless PNG"] == (lossless, None)
+    rng = np.random.default_rng(0)
+    for root, backend in chosen.values():
+        reading = bench.readers(root, backend)
+        current, windows, goals = (reading[what](rng) for what in ("current", "windows", "goals"))
+        assert len(current) == len(windows) == bench.BATCH
+        assert current[0][OBS_IMAGE_LEFT].shape == (3, 32, 32)
+        assert windows[0][OBS_IMAGE_LEFT].shape == (bench.WINDOW, 3, 32, 32)
+        assert [g.shape for g in goals] == [(bench.BATCH, 3, 32, 32)] * 2
