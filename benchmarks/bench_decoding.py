@@ -37,12 +37,13 @@ WINDOW = 10
 
 def variants(video: Path, lossless: Path | None) -> dict[str, tuple[Path, str | None]]:
     """name -> (dataset folder, video backend); torchcodec only where it loads."""
+    from lerobot_mimicplay.policies.common.frames import torchcodec_loads
+
     out: dict[str, tuple[Path, str | None]] = {"video, PyAV": (video, "pyav")}
-    try:
-        import torchcodec.decoders  # noqa: F401
+    if torchcodec_loads():
         out["video, torchcodec"] = (video, "torchcodec")
-    except (ImportError, OSError, RuntimeError) as err:
-        print(f"torchcodec cannot load ({type(err).__name__}): timing PyAV only")
+    else:
+        print("torchcodec cannot load FFmpeg's libraries: timing PyAV only")
     if lossless is not None:
         out["lossless PNG"] = (lossless, None)
     return out
@@ -66,7 +67,7 @@ def readers(root: Path, backend: str | None):
         return lambda rng: [dataset[int(i)] for i in rng.integers(0, n, BATCH)]
 
     def goals(rng):
-        index = torch.from_numpy(frames.random_indices(BATCH, torch.Generator().manual_seed(int(rng.integers(1 << 30)))).numpy())
+        index = frames.random_indices(BATCH, torch.Generator().manual_seed(int(rng.integers(1 << 30))))
         return [frames.images(key, index) for key in cameras[:2]]
 
     return {"current": items(current), "windows": items(windows), "goals": goals}

@@ -116,12 +116,10 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
 
 def decoder_agreement(video_root: Path, keys: list[str], index: np.ndarray) -> dict:
     """Largest pixel difference (0-255) between the PyAV and torchcodec decodings of the same frames."""
-    from lerobot_mimicplay.policies.common.frames import DatasetFrames
+    from lerobot_mimicplay.policies.common.frames import DatasetFrames, torchcodec_loads
 
-    try:
-        import torchcodec.decoders  # noqa: F401  (fails where FFmpeg's shared libraries are missing)
-    except (ImportError, OSError, RuntimeError) as err:
-        return {"torchcodec": f"unavailable ({type(err).__name__})"}
+    if not torchcodec_loads():
+        return {"torchcodec": "unavailable (FFmpeg's shared libraries do not load)"}
     pyav, torchcodec = (DatasetFrames(video_root, video_backend=name) for name in ("pyav", "torchcodec"))
     rows = torch.from_numpy(index)
     return {key: float((pyav.images(key, rows) - torchcodec.images(key, rows)).abs().max() * 255.0) for key in keys}

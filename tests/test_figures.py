@@ -30,6 +30,7 @@ from lerobot_mimicplay.evaluation.plots import BAR_CHART_DPI, BAR_CHART_SIZE_IN,
 from lerobot_mimicplay.evaluation.results import StudyResults, episode_outcome
 from lerobot_mimicplay.evaluation.rollouts import BANNER_PX, rollout_gifs, side_by_side_frames, write_side_by_side_gif
 from lerobot_mimicplay.hand_tracking.calibration import CalibrationError, CameraCalibration
+from lerobot_mimicplay.policies.common.frames import torchcodec_loads
 
 REPO = Path(__file__).resolve().parents[1]
 META = {"recipe": "cpu", "git_commit": "abc", "machine": "test"}
@@ -342,12 +343,10 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
     assert same["mean_abs_255"] == 0 and same["p99_abs_255"] == 0
 
     decoders = shift.decoder_agreement(video_root, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], index)
-    try:
-        import torchcodec.decoders  # noqa: F401
-    except (ImportError, OSError, RuntimeError):
-        assert decoders["torchcodec"].startswith("unavailable")
-    else:  # both decode the same AV1 stream to the same pixels
+    if torchcodec_loads():  # both decode the same AV1 stream to the same pixels
         assert decoders == {OBS_IMAGE_LEFT: 0.0, OBS_IMAGE_RIGHT: 0.0}
+    else:
+        assert decoders["torchcodec"].startswith("unavailable")
 
     planner = shift.planner_shift(planner_checkpoint, lossless, video, index, horizon=4)
     assert planner["feature_shift"] > 0 and planner["plan_shift"] > 0 and planner["feature_motion_1_steps"] > 0

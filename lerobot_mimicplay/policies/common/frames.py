@@ -36,6 +36,16 @@ def _column_as_array(hf_dataset, key: str) -> np.ndarray:
     return column.to_numpy(zero_copy_only=False).reshape(len(column), -1).astype(np.float32)
 
 
+def torchcodec_loads() -> bool:
+    """Whether LeRobot can decode with torchcodec here: it needs FFmpeg's shared libraries, without
+    which LeRobot falls back to PyAV (the same frames, slower; `tools/ensure_ffmpeg.sh`)."""
+    try:
+        import torchcodec.decoders  # noqa: F401
+    except (ImportError, OSError, RuntimeError):
+        return False
+    return True
+
+
 class DatasetFrames:
     """Random access by *absolute* frame index to one LeRobotDataset folder.
 
