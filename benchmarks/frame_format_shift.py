@@ -109,7 +109,7 @@ def planner_shift(planner_folder: Path, lossless, video, index: np.ndarray, hori
         moved_trajectory = heaviest(moved_plans, moved_now) - heaviest(plans["lossless"])
         result[f"trajectory_motion_{steps}_steps_cm"] = 100.0 * float(moved_trajectory.norm(dim=-1).mean())
     frames = len(index)
-    result["accuracy"] = {name: planner_accuracy(planner_folder, source.root, frames, horizon)
+    result["accuracy"] = {name: planner_accuracy(planner_folder, source.root, frames, horizon, policy=policy)
                           for name, source in (("lossless", lossless), ("video", video))}
     return result
 

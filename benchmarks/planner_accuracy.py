@@ -31,13 +31,14 @@ import numpy as np
 import torch
 
 
-def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, horizon: int | None) -> dict:
+def planner_accuracy(planner_folder: Path, dataset_root: Path, frames: int, horizon: int | None, policy=None) -> dict:
+    """Accuracy figures of one planner on one dataset; `policy` is the already loaded planner, if the caller has it."""
     from lerobot_mimicplay.evaluation.figures import FrameSource, default_horizon, evenly_spaced_frames, latent_plans, load_planner
     from lerobot_mimicplay.evaluation.plans import goal_index
     from lerobot_mimicplay.policies.common.frames import future_indices
     from lerobot_mimicplay.policies.common.gmm import MixtureParams, mixture_log_prob
 
-    policy = load_planner(planner_folder)
+    policy = policy if policy is not None else load_planner(planner_folder)
     cfg = policy.config
     source = FrameSource.open(dataset_root, cfg.effector_key, cfg.effector_valid_key)
     horizon = horizon if horizon is not None else default_horizon(policy)
@@ -104,7 +105,10 @@ def main() -> None:
     parser.add_argument("--goal-horizon", type=int, default=None, help="default: middle of the training range")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    results = [planner_accuracy(args.planner, root, args.frames, args.goal_horizon) for root in args.dataset]
+    from lerobot_mimicplay.evaluation.figures import load_planner
+
+    policy = load_planner(args.planner)
+    results = [planner_accuracy(args.planner, root, args.frames, args.goal_horizon, policy=policy) for root in args.dataset]
     for r in results:
         line = f"{Path(r['dataset']).name}: {r['frames']} frames, H={r['goal_horizon']}: "
         if "heaviest_mode_error_m" in r:

@@ -320,6 +320,11 @@ def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_pl
     assert gmm["stay_error_m"] < gmm["centroid_error_m"]
     # ... and on them a straight line towards the goal frame's effector beats staying put.
     assert gmm["oracle_goal_line_error_m"] < 0.5 * gmm["stay_error_m"]
+    # A caller that already holds the planner passes it in and gets the same figures without a reload.
+    from lerobot_mimicplay.evaluation.figures import load_planner
+
+    assert accuracy.planner_accuracy(planner_checkpoint, robot_demos_root, frames=6, horizon=4,
+                                     policy=load_planner(planner_checkpoint)) == gmm
     mse = accuracy.planner_accuracy(mse_planner_checkpoint, robot_demos_root, frames=6, horizon=4)
     assert mse["prediction_error_m"] > 0 and "heaviest_mode_error_m" not in mse
 
