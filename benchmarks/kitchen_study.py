@@ -126,15 +126,31 @@ def run(
     try:
         returncode = execute(command, log, deadline)
     except DeadlineReached:
-        kept = "its last checkpoint is kept" if resume_config(step) is not None else "it starts again from scratch"
-        raise DeadlineReached(f"during {where}: {kept}") from None
+        kept = resume_config(step) is not None
+        if kept:  # the time spent so far belongs to the training the next run continues
+            ledger(step, time.monotonic() - started, "stopped", resumed, machine)
+        raise DeadlineReached(f"during {where}: {'its last checkpoint is kept' if kept else 'it starts again from scratch'}") from None
+    wall_s = time.monotonic() - started
     if returncode != 0:
+        if resume_config(step) is not None:
+            ledger(step, wall_s, "failed", resumed, machine)
         raise SystemExit(f"step '{step.name}' failed (exit {returncode}); see {log}")
     step.marker.parent.mkdir(parents=True, exist_ok=True)
-    wall_s = time.monotonic() - started
+    runs = ledger(step, wall_s, "done", resumed, machine)
     step.marker.write_text(
-        provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed, machine)
+        provenance.marker_record(commit, provenance.command_datasets(step.command), wall_s, resumed, machine, runs)
     )
+
+
+def ledger(step: study.Step, wall_s: float, outcome: str, resumed: bool, machine: dict | None) -> list[dict]:
+    """Record a run of a step that has an output folder (trainings, evaluations) in its ledger and
+    return all its runs so far. Data steps keep none: their folder is the dataset itself. A folder
+    cleared before a fresh start (no checkpoint to resume) takes its ledger with it, since the work
+    of those runs was thrown away too."""
+    if step.output_dir is None or not step.output_dir.exists():
+        return []
+    provenance.record_run(step.output_dir, wall_s, outcome, resumed, machine)
+    return provenance.recorded_runs(step.output_dir)
 
 
 def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:
@@ -198,8 +214,9 @@ def step_wall_times(steps: list[study.Step]) -> dict[str, dict]:
         record = provenance.read_marker(step.marker) if step.marker.exists() else {}
         if "wall_s" in record:
             times[step.name] = {"wall_s": record["wall_s"], "resumed": record.get("resumed", False)}
-            if "resnet18_img_s" in record:
-                times[step.name]["resnet18_img_s"] = record["resnet18_img_s"]
+            for key in ("runs", "total_wall_s", "all_runs_recorded", "resnet18_img_s"):
+                if key in record:
+                    times[step.name][key] = record[key]
     return times
 
 

@@ -639,7 +639,9 @@ def test_a_step_marker_records_its_wall_time_machine_and_whether_it_resumed(tmp_
     record = provenance.read_marker(step.marker)
     assert record["git_commit"] == "abc" and record["resumed"] is False and 0 <= record["wall_s"] < 60
     assert record["machine"] == "m"
-    assert runner.step_wall_times([step]) == {"controller": {"wall_s": record["wall_s"], "resumed": False, "resnet18_img_s": 119.0}}
+    assert runner.step_wall_times([step]) == {"controller": {
+        "wall_s": record["wall_s"], "resumed": False, "resnet18_img_s": 119.0,
+        "runs": 1, "total_wall_s": record["wall_s"], "all_runs_recorded": True}}
 
     resumed = study.Step("controller", ["true"], tmp_path / "again" / "STUDY_DONE", tmp_path / "again", resumable=True)
     config = study.trained_model(resumed.output_dir) / "train_config.json"
@@ -647,6 +649,46 @@ def test_a_step_marker_records_its_wall_time_machine_and_whether_it_resumed(tmp_
     config.write_text("{}")  # a checkpoint from an interrupted run: the runner resumes it
     runner.run(resumed, tmp_path / "logs", dry_run=False, commit="abc")
     assert provenance.read_marker(resumed.marker)["resumed"] is True
+
+
+def test_a_training_spread_over_several_runs_reports_their_summed_time(tmp_path, monkeypatch):
+    """The done-marker's wall_s is the last run only; the ledger in the run folder sums them all."""
+    from lerobot_mimicplay.evaluation.results import describe_run
+
+    runner = load_runner()
+    out = tmp_path / "planner"
+    step = study.Step("planner", ["unused"], out / "STUDY_DONE", out, resumable=True)
+    calls = []
+
+    def fake_execute(command, log, deadline=None):
+        calls.append(command)
+        if len(calls) == 1:  # the first run leaves a checkpoint, then runs out of time
+            config = study.trained_model(out) / "train_config.json"
+            config.parent.mkdir(parents=True)
+            config.write_text("{}")
+            raise runner.DeadlineReached
+        return 0
+
+    monkeypatch.setattr(runner, "execute", fake_execute)
+    with pytest.raises(runner.DeadlineReached, match="its last checkpoint is kept"):
+        runner.run(step, tmp_path / "logs", dry_run=False, commit="abc", machine={"machine": "first"})
+    runner.run(step, tmp_path / "logs", dry_run=False, commit="abc", machine={"machine": "second"})
+    assert "--resume=true" in calls[1]  # the second run continued the first
+    runs = provenance.recorded_runs(out)
+    assert [(r["outcome"], r["resumed"], r["machine"]) for r in runs] == [
+        ("stopped", False, "first"), ("done", True, "second")]
+    record = provenance.read_marker(step.marker)
+    assert record["runs"] == 2 and record["all_runs_recorded"] is True
+    assert record["total_wall_s"] == round(runs[0]["wall_s"] + runs[1]["wall_s"], 1)
+    (out / provenance.RUNS_LEDGER).write_text(json.dumps({**runs[0], "wall_s": 3000.0}) + "\n"
+                                              + json.dumps({**runs[1], "wall_s": 2700.0}) + "\ncut sh")
+    assert [r["wall_s"] for r in provenance.recorded_runs(out)] == [3000.0, 2700.0]  # a cut line is skipped
+    times = {"planner": {"wall_s": 2700.0, "resumed": True, "runs": 2, "total_wall_s": 5700.0, "all_runs_recorded": True}}
+    assert describe_run({"step_wall_s": times}).endswith("took planner 95 min over 2 runs")
+    times["planner"]["all_runs_recorded"] = False  # its first recorded run resumed a checkpoint from before the ledger
+    assert describe_run({"step_wall_s": times}).endswith("planner 95 min over 2 runs, earlier runs not recorded")
+    times = {"planner": {"wall_s": 840.0, "resumed": True}}  # a marker from before the ledger
+    assert describe_run({"step_wall_s": times}).endswith("took planner 14 min (its last part)")
 
 
 def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_kept(tmp_path, monkeypatch):

@@ -237,21 +237,66 @@ def dataset_drift(command: list[str], marker: Path) -> list[str]:
 
 def marker_record(
     git_commit: str, datasets: dict[str, str] | None = None, wall_s: float | None = None, resumed: bool = False,
-    machine: dict[str, Any] | None = None,
+    machine: dict[str, Any] | None = None, runs: list[dict[str, Any]] | None = None,
 ) -> str:
     """What a done-marker holds: the commit that ran the step, when it finished, the fingerprints
     of the datasets it read (`command_datasets`), and how long its last run took (`wall_s`; for a
-    training resumed from a checkpoint, `resumed` says that run did only the rest of it), on which
-    machine and how fast it measured (`machine`: evaluation/machine.py)."""
+    training resumed from a checkpoint, `resumed` says that run did only the rest of it), with the
+    number of runs and their summed time where the step kept a ledger (`runs`: `recorded_runs`;
+    `all_runs_recorded` is false when its earliest runs came before the ledger),
+    on which machine and how fast it measured (`machine`: evaluation/machine.py)."""
     record: dict[str, Any] = {"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     if datasets:
         record["datasets"] = datasets
     if wall_s is not None:
         record["wall_s"] = round(float(wall_s), 1)
         record["resumed"] = bool(resumed)
+    if runs:
+        record["runs"] = len(runs)
+        record["total_wall_s"] = round(sum(float(run["wall_s"]) for run in runs), 1)
+        # A first recorded run that resumed a checkpoint had runs before the ledger existed.
+        record["all_runs_recorded"] = not runs[0].get("resumed", False)
     if machine:
         record.update(machine)
     return json.dumps(record) + "\n"
+
+
+RUNS_LEDGER = "STUDY_RUNS.jsonl"
+
+
+def record_run(
+    folder: Path, wall_s: float, outcome: str, resumed: bool, machine: dict[str, Any] | None = None,
+) -> None:
+    """Append one run of a step (`outcome`: done, stopped or failed; `resumed`: it continued from a
+    checkpoint) to the ledger in its output folder. A training spread over sessions has several
+    runs, on machines of other speeds; the done-marker's `wall_s` is only the last, so the ledger
+    is what gives the whole time."""
+    record: dict[str, Any] = {
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_s": round(float(wall_s), 1),
+        "outcome": outcome,
+        "resumed": bool(resumed),
+    }
+    if machine:
+        record.update(machine)
+    with open(folder / RUNS_LEDGER, "a") as handle:
+        handle.write(json.dumps(record) + "\n")
+
+
+def recorded_runs(folder: Path) -> list[dict[str, Any]]:
+    """The runs `record_run` kept in `folder`, oldest first (none for a folder made before the ledger)."""
+    path = folder / RUNS_LEDGER
+    if not path.exists():
+        return []
+    runs = []
+    for line in path.read_text().splitlines():
+        try:
+            entry = json.loads(line)
+        except json.JSONDecodeError:  # a line cut short by a killed runner: the others still count
+            continue
+        if isinstance(entry, dict) and isinstance(entry.get("wall_s"), (int, float)):
+            runs.append(entry)
+    return runs
 
 
 def read_marker(marker: Path) -> dict[str, Any]:

@@ -208,12 +208,21 @@ def describe_run(run: dict[str, Any]) -> str:
     times = run.get("step_wall_s") or {}
     if not times:
         return text
-    trainings = [f"{name} {times[name]['wall_s'] / 60:.0f} min" + (" (its last part)" if times[name].get("resumed") else "")
-                 for name in times if not name.startswith("eval ")]
+    trainings = [step_time(name, times[name]) for name in times if not name.startswith("eval ")]
     evaluations = [entry for name, entry in times.items() if name.startswith("eval ")]
     if evaluations:
         trainings.append(f"evaluation {sum(e['wall_s'] for e in evaluations) / 60:.0f} min ({len(evaluations)} tasks)")
     return f"{text}; took {', '.join(trainings)}"
+
+
+def step_time(name: str, entry: dict[str, Any]) -> str:
+    """'planner 95 min over 3 runs' from a step's times (kitchen_study.py's `step_wall_times`), or
+    'planner 14 min (its last part)' for a resumed training whose earlier runs were not recorded."""
+    runs = entry.get("runs", 1)
+    if runs > 1 and "total_wall_s" in entry:
+        earlier = "" if entry.get("all_runs_recorded", True) else ", earlier runs not recorded"
+        return f"{name} {entry['total_wall_s'] / 60:.0f} min over {runs} runs{earlier}"
+    return f"{name} {entry['wall_s'] / 60:.0f} min" + (" (its last part)" if entry.get("resumed") else "")
 
 
 def describe_training(summary: dict[str, Any]) -> str:
