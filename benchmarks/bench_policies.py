@@ -1,6 +1,6 @@
 """Speed and memory of both MimicPlay stages at paper size, on this machine's CPU.
 
-Prints seven tables (all numbers measured in this run, on whatever the machine was doing then):
+Prints nine tables (all numbers measured in this run, on whatever the machine was doing then):
 
 1. `select_action` latency, MimicPlay stage 2 (planner: 2 ResNet-18, controller: wrist ResNet-18,
    84x84 images, GPT 4x4x656, T = 10) against LeRobot's ACT (ResNet-18 backbone, three 84x84
@@ -23,6 +23,10 @@ Prints seven tables (all numbers measured in this run, on whatever the machine w
 8. Stage-2 training steps with the wrist encoder trained (the cpu recipe's `wrist_grad_frames=2`)
    against frozen with its features cached (`wrist_encoder_train_steps`, once reached), float32,
    caches warm, interleaved on the same batches.
+9. GC-BC training steps (`use_planner=false`, the `gcbc_cpu` recipe's `wrist_grad_frames=2`) with its
+   view encoders trained through all 10 window frames (the paper) against the last 2
+   (`conditioning_grad_frames=2`), under bf16 autocast where the CPU has it in hardware (float32
+   elsewhere, as the recipe's `use_amp` then falls back), interleaved on the same batches.
 
     python benchmarks/bench_policies.py            # everything (~10 min on 2 cores)
     python benchmarks/bench_policies.py --only latency
@@ -522,6 +526,32 @@ def bench_wrist_frozen(data: dict[str, Path], work: Path, steps: int, batch_size
     return out
 
 
+def bench_gcbc_grad(data: dict[str, Path], work: Path, steps: int, batch_size: int) -> dict:
+    """GC-BC training steps with its view encoders trained through every window frame against the
+    last 2 (`conditioning_grad_frames=2`); both train the wrist through the last 2 as `gcbc_cpu`
+    does, and both under the precision that recipe gets on this CPU."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+    from lerobot.policies.factory import make_policy
+
+    from lerobot_mimicplay.policies.common.bf16_inference import native_bf16_available
+    from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig
+
+    meta = LeRobotDatasetMetadata("local/robot_demos", root=data["robot"])
+    policies = {}
+    for name, grad_frames in (("all 10 frames", None), ("last 2 frames", 2)):
+        torch.manual_seed(0)
+        config = MimicPlayConfig(
+            device="cpu", use_planner=False, prompt_dataset_root=str(data["prompts"]), goal_horizon_min=20,
+            goal_horizon_max=60, prompt_goal_gap=20, wrist_grad_frames=2, conditioning_grad_frames=grad_frames,
+        )
+        policies[name] = make_policy(config, ds_meta=meta)
+    autocast = set(policies) if native_bf16_available("cpu") else set()
+    out = _interleaved_training(policies, data["robot"], batch_size, steps, autocast=autocast)
+    out["precision"] = "bf16 autocast" if autocast else "float32"
+    out["speedup_last2_vs_all"] = out["all 10 frames"]["median_step_s"] / out["last 2 frames"]["median_step_s"]
+    return out
+
+
 # ------------------------------------------------------------------------------------ 4. memory
 MEMORY_SNIPPET = r"""
 import json, sys, torch
@@ -581,7 +611,7 @@ def bench_memory(data: dict[str, Path], work: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--only", choices=["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages",
-                                           "wrist_frozen"], action="append")
+                                           "wrist_frozen", "gcbc_grad"], action="append")
     parser.add_argument("--calls", type=int, default=100, help="select_action calls per policy")
     parser.add_argument("--train-steps", type=int, default=5, help="timed training steps per variant")
     parser.add_argument("--batch-size", type=int, default=16)
@@ -592,7 +622,8 @@ def main() -> None:
     parser.add_argument("--no-compile", action="store_true", help="skip the TorchInductor variant (compiles for minutes)")
     args = parser.parse_args()
     torch.set_num_threads(torch.get_num_threads())
-    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages", "wrist_frozen"]
+    parts = args.only or ["latency", "training", "loading", "memory", "precision", "wrist_grad", "stages", "wrist_frozen",
+                          "gcbc_grad"]
 
 
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
@@ -616,6 +647,8 @@ def main() -> None:
             results["stages"] = bench_stages(data, work, args.train_steps, args.batch_size)
         if "wrist_frozen" in parts:
             results["wrist_frozen"] = bench_wrist_frozen(data, work, args.train_steps, args.batch_size)
+        if "gcbc_grad" in parts:
+            results["gcbc_grad"] = bench_gcbc_grad(data, work, args.train_steps, args.batch_size)
         results["load_average_at_end"] = list(os.getloadavg())
         print(json.dumps(results, indent=2))
         _print_tables(results)
@@ -670,6 +703,10 @@ def _print_tables(r: dict) -> None:
         _print_pair(r["wrist_frozen"], "speedup_frozen_vs_trained",
                     "stage-2 training step in float32, wrist encoder trained (last 2 frames) vs frozen with cached features "
                     "(wrist_encoder_train_steps), batch 16, paper size, caches warm, interleaved")
+    if "gcbc_grad" in r:
+        _print_pair(r["gcbc_grad"], "speedup_last2_vs_all",
+                    f"GC-BC training step ({r['gcbc_grad']['precision']}), view encoders trained through all 10 frames vs "
+                    "the last 2 (conditioning_grad_frames=2), wrist through the last 2, batch 16, paper size, interleaved")
     if "stages" in r:
         print("training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch 16, interleaved")
         for stage in ("planner", "controller"):

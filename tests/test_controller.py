@@ -187,6 +187,45 @@ def test_gc_bc_baseline_trains_its_goal_encoders_end_to_end(robot_demos_root, pr
     assert policy.select_action(observation_from_window(batch)).shape == (2, 7)
 
 
+def assert_only_the_last_frames_get_gradient(policy, batch, key: str, grad_frames: int | None) -> None:
+    """A training loss reaches the images under `key` in the last `grad_frames` window frames only (all if None)."""
+    images = batch[key].clone().requires_grad_(True)
+    loss, _ = policy({**batch, key: images})
+    loss.backward()
+    per_frame = images.grad.abs().flatten(2).sum(-1)  # (B, T)
+    t = TINY_CONTROLLER["context_length"]
+    trained = t if grad_frames is None else grad_frames
+    assert (per_frame[:, t - trained :] > 0).all()
+    assert (per_frame[:, : t - trained] == 0).all()
+
+
+@pytest.mark.parametrize("grad_frames", [None, 2])
+def test_gc_bc_view_encoders_learn_through_the_last_frames_only_when_asked(robot_demos_root, prompts_root, grad_frames):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, use_planner=False, prompt_dataset_root=str(prompts_root),
+                                    conditioning_grad_frames=grad_frames)
+    batch = training_batch(policy, robot_demos_root, batch_size=2)
+    assert_only_the_last_frames_get_gradient(policy, batch, "observation.images.left", grad_frames)
+    assert policy.goal_encoders["observation_images_left"].project.weight.grad.abs().sum() > 0
+
+    # Where BatchNorm and dropout do not depend on the batch split (eval mode), the loss is the same.
+    reference = tiny_controller_policy(robot_demos_root, use_planner=False, prompt_dataset_root=str(prompts_root))
+    reference.load_state_dict(policy.state_dict())
+    policy.eval(), reference.eval()
+    losses = []
+    for model in (policy, reference):
+        torch.manual_seed(1)  # the same sampled goal frames
+        losses.append(model(batch)[0])
+    torch.testing.assert_close(losses[0], losses[1])
+
+
+def test_conditioning_grad_frames_is_for_gc_bc_and_must_fit_the_window():
+    with pytest.raises(ValueError, match="conditioning_grad_frames applies to GC-BC"):
+        MimicPlayConfig(conditioning_grad_frames=2)
+    with pytest.raises(ValueError, match="conditioning_grad_frames must be between 1 and context_length"):
+        MimicPlayConfig(use_planner=False, context_length=4, conditioning_grad_frames=5)
+
+
 def test_fused_inference_encoders_match_the_trained_ones(controller, robot_demos_root):
     batch = training_batch(controller, robot_demos_root, batch_size=2, seed=2)
     obs = observation_from_window(batch)
@@ -280,14 +319,7 @@ def test_wrist_encoder_learns_through_the_last_frames_only_when_asked(robot_demo
     torch.manual_seed(0)
     policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), wrist_grad_frames=grad_frames)
     batch = training_batch(policy, robot_demos_root, batch_size=3)
-    wrist = batch["observation.images.wrist"].clone().requires_grad_(True)
-    loss, _ = policy({**batch, "observation.images.wrist": wrist})
-    loss.backward()
-    per_frame = wrist.grad.abs().flatten(2).sum(-1)  # (B, T)
-    t = TINY_CONTROLLER["context_length"]
-    trained = t if grad_frames is None else grad_frames
-    assert (per_frame[:, t - trained :] > 0).all()
-    assert (per_frame[:, : t - trained] == 0).all()
+    assert_only_the_last_frames_get_gradient(policy, batch, "observation.images.wrist", grad_frames)
     assert policy.wrist_encoder.project.weight.grad.abs().sum() > 0
 
 

@@ -192,6 +192,8 @@ def test_recipes_parse_as_lerobot_train_configs():
     for stem in ("controller_cpu", "gcbc_cpu"):
         cpu = parsed[stem].policy
         assert (cpu.scheduler_milestones, cpu.wrist_grad_frames, cpu.context_length) == ([0.9], 2, 10), stem
+    # GC-BC's cpu recipe trains its view encoders through the same last 2 frames; the paper's, all.
+    assert (parsed["gcbc_cpu"].policy.conditioning_grad_frames, parsed["gcbc_paper"].policy.conditioning_grad_frames) == (2, None)
 
 
 def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):

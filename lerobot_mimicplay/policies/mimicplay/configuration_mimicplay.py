@@ -119,6 +119,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # is most of a training step on a CPU, so 2 of 10 makes a step about twice as fast. null: all
     # frames (the paper). Every window position is still supervised (docs/policies.md).
     wrist_grad_frames: int | None = None
+    # GC-BC only (`use_planner=false`), the same for its trainable view encoders: the current
+    # left/right images of the last `conditioning_grad_frames` window frames carry gradient, the
+    # earlier ones are encoded without it, and every goal image always carries it. Those encoders
+    # see 2 views x (10 window frames + goal) per sample, 3.5x the wrist's images, so their backward
+    # pass is most of a GC-BC step. null: all frames (the paper).
+    conditioning_grad_frames: int | None = None
     # Training only: shift each window's wrist images by up to this many pixels (pad-and-crop, one
     # shift per window; policies/common/augment.py). 0: none (the paper's text names none).
     wrist_random_shift_px: int = 0
@@ -216,6 +222,17 @@ class MimicPlayConfig(PreTrainedConfig):
                 f"wrist_grad_frames must be between 1 and context_length ({self.context_length}), or null for "
                 f"all frames; got {self.wrist_grad_frames}."
             )
+        if self.conditioning_grad_frames is not None:
+            if self.use_planner:
+                raise ValueError(
+                    "conditioning_grad_frames applies to GC-BC's trainable view encoders (use_planner=false); with "
+                    "a planner those are the planner's frozen encoders: leave it null."
+                )
+            if not 1 <= self.conditioning_grad_frames <= self.context_length:
+                raise ValueError(
+                    f"conditioning_grad_frames must be between 1 and context_length ({self.context_length}), or "
+                    f"null for all frames; got {self.conditioning_grad_frames}."
+                )
         if self.wrist_random_shift_px < 0:
             raise ValueError(f"wrist_random_shift_px must be >= 0 (0: no shift), got {self.wrist_random_shift_px}.")
         if self.wrist_encoder_train_steps is not None:

@@ -421,11 +421,11 @@ class MimicPlayPolicy(PreTrainedPolicy):
         device = batch[keys[0]].device
         reuse = self.config.planner_feature_reuse if self.planner is not None else "none"
         if reuse == "none":
-            grad = self.planner is None  # GC-BC trains its encoders end to end
-            with torch.set_grad_enabled(grad and torch.is_grad_enabled()):
-                current = self._encode_conditioning_views({k: batch[k].flatten(0, 1) for k in keys})
+            grad = self.planner is None and torch.is_grad_enabled()  # GC-BC trains its encoders end to end
+            with torch.set_grad_enabled(grad):
+                current = self._current_view_features({k: batch[k] for k in keys}, grad)
                 goal = self._encode_conditioning_views({k: frames.images(k, goal_index).to(device) for k in keys})
-            return current.unflatten(0, (b, t)), goal, b * t + b
+            return current, goal, b * t + b
 
         wanted = torch.cat([window.flatten(), goal_index])
         if reuse == "cache":
@@ -442,6 +442,19 @@ class MimicPlayPolicy(PreTrainedPolicy):
             position = {int(i): p for p, i in enumerate(todo.tolist())}
             all_features = features[torch.tensor([position[int(i)] for i in wanted.tolist()], dtype=torch.long)]
         return all_features[: b * t].unflatten(0, (b, t)), all_features[b * t :], len(todo)
+
+    def _current_view_features(self, windows: dict[str, Tensor], grad: bool) -> Tensor:
+        """Per-view features (B, T, V, F) of the window images {view: (B, T, C, H, W)}; with
+        `conditioning_grad_frames` = k (GC-BC) only the last k frames carry gradient, the earlier
+        ones encoded without it in a call of their own (its own BatchNorm batch, as for the wrist)."""
+        b, t = next(iter(windows.values())).shape[:2]
+        k = self.config.conditioning_grad_frames
+        if not grad or k is None or k >= t:
+            return self._encode_conditioning_views({key: v.flatten(0, 1) for key, v in windows.items()}).unflatten(0, (b, t))
+        with torch.no_grad():
+            early = self._encode_conditioning_views({key: v[:, : t - k].flatten(0, 1) for key, v in windows.items()})
+        late = self._encode_conditioning_views({key: v[:, t - k :].flatten(0, 1) for key, v in windows.items()})
+        return torch.cat([early.unflatten(0, (b, t - k)), late.unflatten(0, (b, k))], dim=1)
 
     def _encode_frames(
         self, todo: Tensor, batch: dict[str, Any], window_flat: Tensor, frames: DatasetFrames, device: torch.device
