@@ -152,6 +152,17 @@ def test_a_faster_prompt_gets_a_proportionally_shorter_gap(robot_demos_root, pla
     assert faster.goal_gap == round(policy.config.prompt_goal_gap * 0.5)
     assert faster.search_window == max(1, round(policy.config.prompt_search_window * 0.5))
 
+    obs["task"] = ["task_2"]  # a task the demos lack: the library's pace on the tasks they have stands in
+    policy.reset()
+    policy.select_action(obs)
+    assert policy.prompt_progress(0).time_scale == 0.5
+    policy.config.demo_lengths = {"no such task": 80.0}  # no pace to borrow: unscaled
+    policy.reset()
+    policy.select_action(obs)
+    assert policy.prompt_progress(0).time_scale == 1.0
+    policy.config.demo_lengths = {"task_1": 80.0}
+    obs["task"] = ["task_1"]
+
     policy.config.prompt_time_scaling = False
     policy.reset()
     policy.select_action(obs)

@@ -565,16 +565,26 @@ class MimicPlayPolicy(PreTrainedPolicy):
             return 1.0
         tasks = library.task_strings(episode)
         scale = prompt_time_scale(tasks, length, cfg.demo_lengths)
-        if scale is None:
-            if episode not in self._unscaled_prompts_warned:
-                self._unscaled_prompts_warned.add(episode)
+        if scale is not None:
+            return scale
+        # An unseen task: no demo says how long it takes the robot, but the library's prompts of
+        # trained tasks say how fast its demonstrator works (a human prompt would otherwise aim its
+        # goal near its last frame from the first step).
+        pace = library.pace(cfg.demo_lengths)
+        if episode not in self._unscaled_prompts_warned:
+            self._unscaled_prompts_warned.add(episode)
+            if pace is None:
                 logger.warning(
-                    "Prompt episode %d (tasks %s) matches no training task %s: its goal gap is not scaled to "
-                    "the demos' pace. Set --policy.prompt_time_scaling=false to silence this.",
-                    episode, tasks, sorted(cfg.demo_lengths),
+                    "Prompt episode %d (tasks %s) matches no training task %s, and neither does any other episode of "
+                    "'%s': its goal gap is not scaled to the demos' pace. Set --policy.prompt_time_scaling=false to "
+                    "silence this.", episode, tasks, sorted(cfg.demo_lengths), library.root,
                 )
-            return 1.0
-        return scale
+            else:
+                logger.info(
+                    "Prompt episode %d (tasks %s) matches no training task: its goal gap is scaled by the pace of the "
+                    "prompts of trained tasks in '%s' (x%.2f).", episode, tasks, library.root, pace,
+                )
+        return 1.0 if pace is None else pace
 
     def prompt_progress(self, env: int = 0) -> PromptProgress | None:
         """The prompt state of env `env` in the current episode (None before its first step)."""

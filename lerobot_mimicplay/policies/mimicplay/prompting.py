@@ -115,6 +115,18 @@ class PromptLibrary:
     def images(self, key: str, episode: int) -> Tensor:
         return self.frames.images(key, self.frame_indices(episode))
 
+    def pace(self, demo_lengths: dict[str, float]) -> float | None:
+        """The mean `prompt_time_scale` of this library's episodes whose task the training demos
+        have: how fast its demonstrator works against the robot demos (about 1/3 for the sim hand).
+        It stands in for an episode of a task the demos lack (an unseen task), whose own scale is
+        unknown; None if no episode's task is among the demos'."""
+        scales = []
+        for episode, _ in self._episode_tasks:
+            scale = prompt_time_scale(self.task_strings(episode), len(self.frame_indices(episode)), demo_lengths)
+            if scale is not None:
+                scales.append(scale)
+        return sum(scales) / len(scales) if scales else None
+
 
 @dataclass
 class PromptProgress:
