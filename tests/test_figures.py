@@ -397,3 +397,21 @@ def test_decoding_benchmark_reads_current_frames_windows_and_goals_of_each_varia
         assert current[0][OBS_IMAGE_LEFT].shape == (3, 32, 32)
         assert windows[0][OBS_IMAGE_LEFT].shape == (bench.WINDOW, 3, 32, 32)
         assert [g.shape for g in goals] == [(bench.BATCH, 3, 32, 32)] * 2
+
+
+def test_goal_horizon_stats_counts_clamped_goals_and_subgoals_ahead(tmp_path, capsys):
+    script = _benchmark("goal_horizon_stats")
+    episodes = [{"task_name": "task_1", "frames": 10, "completed_at_frame": [2, 5, 9]}]
+    stats = script.horizon_stats(episodes, 4, 4, gap=5, first_frames=2)["task_1"]
+    # goals min(i + 4, 9) for i = 0..9: frames 5..9 are clamped; distances 4,4,4,4,4,4,3,2,1,0
+    assert stats["clamped_fraction"] == 0.5 and stats["mean_goal_distance"] == 3.0
+    assert stats["clamped_fraction_first_2"] == 0.0 and stats["mean_goal_distance_first_2"] == 4.0
+    assert stats["subgoals_done_at_test_gap_from_start"] == 2  # frame 5: subgoals done at 2 and 5
+    assert stats["frames_per_subgoal"] == pytest.approx(10 / 3) and stats["first_subgoal_done_at_frame"] == 2
+
+    (tmp_path / "meta").mkdir()
+    (tmp_path / "meta" / "mimicplay.json").write_text(json.dumps({"episodes": episodes}))
+    result = script.main(["--dataset", str(tmp_path), "--horizon", "4", "4", "--gap", "5", "--first-frames", "2"])
+    assert result["tasks"]["task_1"] == stats and "clamped to the last frame 50%" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        script.main(["--dataset", str(tmp_path / "nowhere")])
