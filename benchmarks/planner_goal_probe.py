@@ -40,6 +40,10 @@ def main(argv: list[str] | None = None) -> None:
               f"goal {args.goal_horizon} frames ahead; chance {result['chance']:.2f}")
         for name, accuracy in result["accuracy"].items():
             print(f"  {name:36s} {accuracy:.2f}")
+        spread = result["latent_plan_spread"]
+        print(f"  latent plan, unstandardised: RMS norm {spread['rms_norm']:.3g}, between task means "
+              f"{spread['between_task_means']:.3g}, within a task {spread['within_task']:.3g} "
+              f"(ratio {spread['between_over_within']:.2f})")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"planner": str(args.planner), "results": results}, indent=2) + "\n")

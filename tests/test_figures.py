@@ -211,6 +211,18 @@ def test_goal_probe_separates_what_features_hold_from_what_they_do_not(planner_c
     assert set(result["accuracy"]) == {"goal pixels (16x16, both views)", "goal visual features", "latent plan",
                                        "current visual features (control)"}
     assert all(0.0 <= value <= 1.0 for value in result["accuracy"].values())
+    assert result["latent_plan_spread"]["rms_norm"] > 0
+
+
+def test_task_spread_measures_separation_at_the_features_own_scale():
+    from lerobot_mimicplay.evaluation.goal_probe import task_spread
+
+    labels = ["a", "a", "b", "b"]
+    spread = task_spread(np.array([[0.0, 1.0], [0.0, -1.0], [3.0, 1.0], [3.0, -1.0]]), labels)
+    assert spread["between_task_means"] == pytest.approx(3.0) and spread["within_task"] == pytest.approx(1.0)
+    assert spread["between_over_within"] == pytest.approx(3.0) and spread["rms_norm"] == pytest.approx(np.sqrt(5.5))
+    tiny = task_spread(np.array([[0.0, 1.0], [0.0, -1.0], [3.0, 1.0], [3.0, -1.0]]) * 1e-3, labels)
+    assert tiny["between_over_within"] == pytest.approx(3.0) and tiny["between_task_means"] == pytest.approx(3e-3)
 
 
 def test_domain_kl_is_zero_for_one_distribution_and_grows_with_a_shift():

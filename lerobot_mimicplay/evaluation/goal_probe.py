@@ -53,6 +53,26 @@ def linear_probe_accuracy(features: np.ndarray, labels: list[str], groups: np.nd
     return float(np.mean(scores))
 
 
+def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, float]:
+    """How far apart the tasks lie in the raw (unstandardised) feature space, as the next network
+    layer first sees them: the RMS norm of the features, the RMS distance between the task means
+    and the RMS distance of each row to its own task's mean. The probe standardises every
+    dimension, so it reads a difference however small; a controller's linear layer, trained from
+    scratch beside other inputs, sees it at its own scale."""
+    features = np.asarray(features, dtype=np.float64)
+    tasks = sorted(set(labels))
+    means = {t: features[[label == t for label in labels]].mean(0) for t in tasks}
+    pairs = [(a, b) for i, a in enumerate(tasks) for b in tasks[i + 1 :]]
+    between = float(np.sqrt(np.mean([np.sum((means[a] - means[b]) ** 2) for a, b in pairs]))) if pairs else 0.0
+    within = float(np.sqrt(np.mean([np.sum((row - means[label]) ** 2) for row, label in zip(features, labels)])))
+    return {
+        "rms_norm": float(np.sqrt(np.mean(np.sum(features**2, axis=1)))),
+        "between_task_means": between,
+        "within_task": within,
+        "between_over_within": between / within if within > 0 else float("inf"),
+    }
+
+
 def small_pixels(source: FrameSource, keys: list[str], index: np.ndarray, size: int = 16) -> np.ndarray:
     """Both views of each frame, area-downsampled to size x size, flattened: the no-encoder reference."""
     import torch
@@ -89,4 +109,5 @@ def goal_probe(
             "latent plan": linear_probe_accuracy(plans, labels, episode, folds),
             "current visual features (control)": linear_probe_accuracy(current_features, labels, episode, folds),
         },
+        "latent_plan_spread": task_spread(plans, labels),
     }
