@@ -39,7 +39,9 @@ def subgoals_done_by(frame: int, completed_at: list[int]) -> int:
 
 
 def horizon_stats(episodes: list[dict], h_min: int, h_max: int, gap: int, first_frames: int) -> dict[str, dict]:
-    """Per task name: the figures the module docstring lists."""
+    """Per task name: the figures the module docstring lists. Every record needs `frames` and a
+    non-empty `completed_at_frame` (the generator writes both for every kept demo); a goal landing
+    on the last frame counts as clamped, since it is the finished task either way."""
     by_task: dict[str, list[dict]] = defaultdict(list)
     for record in episodes:
         by_task[record["task_name"]].append(record)
@@ -47,14 +49,12 @@ def horizon_stats(episodes: list[dict], h_min: int, h_max: int, gap: int, first_
     for task, records in sorted(by_task.items()):
         every = [pair for r in records for pair in goal_distances(r["frames"], 0, r["frames"], h_min, h_max)]
         early = [pair for r in records for pair in goal_distances(r["frames"], 0, first_frames, h_min, h_max)]
-        per_subgoal = [
-            (r["completed_at_frame"][-1] + 1) / len(r["completed_at_frame"]) for r in records if r["completed_at_frame"]
-        ]
+        per_subgoal = [(r["completed_at_frame"][-1] + 1) / len(r["completed_at_frame"]) for r in records]
         out[task] = {
             "episodes": len(records),
             "mean_frames": statistics.mean(r["frames"] for r in records),
-            "first_subgoal_done_at_frame": statistics.mean(r["completed_at_frame"][0] for r in records if r["completed_at_frame"]),
-            "frames_per_subgoal": statistics.mean(per_subgoal) if per_subgoal else None,
+            "first_subgoal_done_at_frame": statistics.mean(r["completed_at_frame"][0] for r in records),
+            "frames_per_subgoal": statistics.mean(per_subgoal),
             "clamped_fraction": sum(c for _, c in every) / len(every),
             "mean_goal_distance": statistics.mean(d for d, _ in every),
             f"clamped_fraction_first_{first_frames}": sum(c for _, c in early) / len(early),
@@ -77,12 +77,14 @@ def main(argv: list[str] | None = None) -> dict:
     h_min, h_max = args.horizon
     if not 1 <= h_min <= h_max:
         parser.error(f"--horizon needs 1 <= MIN <= MAX, got {h_min} {h_max}")
+    if args.first_frames < 1:
+        parser.error(f"--first-frames must be >= 1, got {args.first_frames}")
     meta = args.dataset / "meta" / "mimicplay.json"
     if not meta.exists():
         parser.error(f"{meta} not found: --dataset must be a folder made by `mimicplay-generate robot-demos`")
-    episodes = json.loads(meta.read_text()).get("episodes") or []
+    episodes = [r for r in json.loads(meta.read_text()).get("episodes") or [] if r.get("completed_at_frame")]
     if not episodes:
-        parser.error(f"{meta} has no episode records")
+        parser.error(f"{meta} has no episode records with completed subgoals (`completed_at_frame`)")
     stats = horizon_stats(episodes, h_min, h_max, args.gap, args.first_frames)
     print(f"goal horizon U[{h_min}, {h_max}] frames, clamped to the episode end; test-time gap {args.gap}")
     for task, s in stats.items():
@@ -94,6 +96,7 @@ def main(argv: list[str] | None = None) -> dict:
               "subgoals in")
     result = {"dataset": str(args.dataset), "horizon": [h_min, h_max], "gap": args.gap, "tasks": stats}
     if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2))
     return result
 

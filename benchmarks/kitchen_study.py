@@ -122,6 +122,8 @@ def run(
         return
     log_dir.mkdir(parents=True, exist_ok=True)
     log = study.step_log(step, log_dir)
+    if resumed:
+        provenance.record_start(step.output_dir)
     started = time.monotonic()
     try:
         returncode = execute(command, log, deadline)
@@ -130,6 +132,10 @@ def run(
         if kept:  # the time spent so far belongs to the training the next run continues
             ledger(step, time.monotonic() - started, "stopped", resumed, machine)
         raise DeadlineReached(f"during {where}: {'its last checkpoint is kept' if kept else 'it starts again from scratch'}") from None
+    except BaseException:  # Ctrl-C or SIGTERM reached the runner: the step was stopped with it
+        if resume_config(step) is not None:
+            ledger(step, time.monotonic() - started, "interrupted", resumed, machine)
+        raise
     wall_s = time.monotonic() - started
     if returncode != 0:
         if resume_config(step) is not None:
@@ -142,15 +148,15 @@ def run(
     )
 
 
-def ledger(step: study.Step, wall_s: float, outcome: str, resumed: bool, machine: dict | None) -> list[dict]:
+def ledger(step: study.Step, wall_s: float, outcome: str, resumed: bool, machine: dict | None) -> dict:
     """Record a run of a step that has an output folder (trainings, evaluations) in its ledger and
-    return all its runs so far. Data steps keep none: their folder is the dataset itself. A folder
-    cleared before a fresh start (no checkpoint to resume) takes its ledger with it, since the work
-    of those runs was thrown away too."""
+    return the ledger's summary so far. Data steps keep none: their folder is the dataset itself. A
+    folder cleared before a fresh start (no checkpoint to resume) takes its ledger with it, since
+    the work of those runs was thrown away too."""
     if step.output_dir is None or not step.output_dir.exists():
-        return []
+        return {}
     provenance.record_run(step.output_dir, wall_s, outcome, resumed, machine)
-    return provenance.recorded_runs(step.output_dir)
+    return provenance.ledger_summary(step.output_dir)
 
 
 def first_stale_step(steps: list[study.Step]) -> tuple[int | None, list[str]]:

@@ -17,6 +17,10 @@ import json
 from pathlib import Path
 
 
+def ratio_text(ratio: float | None) -> str:
+    return "undefined: no spread within a task" if ratio is None else f"{ratio:.2f}"
+
+
 def main(argv: list[str] | None = None) -> None:
     from lerobot_mimicplay.evaluation.figures import FrameSource, load_planner
     from lerobot_mimicplay.evaluation.goal_probe import goal_probe
@@ -43,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
         spread = result["latent_plan_spread"]
         print(f"  latent plan, unstandardised: RMS norm {spread['rms_norm']:.3g}, between task means "
               f"{spread['between_task_means']:.3g}, within a task {spread['within_task']:.3g} "
-              f"(ratio {spread['between_over_within']:.2f})")
+              f"(ratio {ratio_text(spread['between_over_within'])})")
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"planner": str(args.planner), "results": results}, indent=2) + "\n")

@@ -208,6 +208,8 @@ def test_gc_bc_view_encoders_learn_through_the_last_frames_only_when_asked(robot
     assert_only_the_last_frames_get_gradient(policy, batch, "observation.images.left", grad_frames)
     assert policy.goal_encoders["observation_images_left"].project.weight.grad.abs().sum() > 0
 
+    if grad_frames is None:
+        return
     # Where BatchNorm and dropout do not depend on the batch split (eval mode), the loss is the same.
     reference = tiny_controller_policy(robot_demos_root, use_planner=False, prompt_dataset_root=str(prompts_root))
     reference.load_state_dict(policy.state_dict())

@@ -221,6 +221,9 @@ def test_task_spread_measures_separation_at_the_features_own_scale():
     spread = task_spread(np.array([[0.0, 1.0], [0.0, -1.0], [3.0, 1.0], [3.0, -1.0]]), labels)
     assert spread["between_task_means"] == pytest.approx(3.0) and spread["within_task"] == pytest.approx(1.0)
     assert spread["between_over_within"] == pytest.approx(3.0) and spread["rms_norm"] == pytest.approx(np.sqrt(5.5))
+    with pytest.raises(ValueError, match="one label per feature row"):
+        task_spread(np.zeros((3, 2)), labels)
+    assert task_spread(np.zeros((4, 2)), labels)["between_over_within"] is None
     tiny = task_spread(np.array([[0.0, 1.0], [0.0, -1.0], [3.0, 1.0], [3.0, -1.0]]) * 1e-3, labels)
     assert tiny["between_over_within"] == pytest.approx(3.0) and tiny["between_task_means"] == pytest.approx(3e-3)
 

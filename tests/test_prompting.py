@@ -153,9 +153,10 @@ def test_a_faster_prompt_gets_a_proportionally_shorter_gap(robot_demos_root, pla
     assert faster.search_window == max(1, round(policy.config.prompt_search_window * 0.5))
 
     obs["task"] = ["task_2"]  # a task the demos lack: the library's pace on the tasks they have stands in
+    policy.config.demo_lengths = {"task_1": 80.0, "task_3": 40.0}  # its task_1 and task_3 prompts: x0.5, x1
     policy.reset()
     policy.select_action(obs)
-    assert policy.prompt_progress(0).time_scale == 0.5
+    assert policy.prompt_progress(0).time_scale == 0.75  # their mean
     policy.config.demo_lengths = {"no such task": 80.0}  # no pace to borrow: unscaled
     policy.reset()
     policy.select_action(obs)

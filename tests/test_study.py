@@ -680,9 +680,27 @@ def test_a_training_spread_over_several_runs_reports_their_summed_time(tmp_path,
     record = provenance.read_marker(step.marker)
     assert record["runs"] == 2 and record["all_runs_recorded"] is True
     assert record["total_wall_s"] == round(runs[0]["wall_s"] + runs[1]["wall_s"], 1)
-    (out / provenance.RUNS_LEDGER).write_text(json.dumps({**runs[0], "wall_s": 3000.0}) + "\n"
+    started = json.dumps({"outcome": "started"}) + "\n"
+    (out / provenance.RUNS_LEDGER).write_text(json.dumps({**runs[0], "wall_s": 3000.0}) + "\n" + started
                                               + json.dumps({**runs[1], "wall_s": 2700.0}) + "\ncut sh")
     assert [r["wall_s"] for r in provenance.recorded_runs(out)] == [3000.0, 2700.0]  # a cut line is skipped
+    assert provenance.ledger_summary(out) == {"runs": 2, "total_wall_s": 5700.0, "all_runs_recorded": True}
+    with open(out / provenance.RUNS_LEDGER, "a") as handle:  # a resumed run killed outright: its start only
+        handle.write("\n" + started + started + json.dumps({**runs[1], "wall_s": 10.0}) + "\n")
+    assert provenance.ledger_summary(out) == {"runs": 3, "total_wall_s": 5710.0, "all_runs_recorded": False}
+
+    def interrupted(command, log, deadline=None):
+        raise KeyboardInterrupt  # Ctrl-C or SIGTERM reached the runner
+
+    again = tmp_path / "again"
+    config = study.trained_model(again) / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text("{}")
+    monkeypatch.setattr(runner, "execute", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(study.Step("planner", ["unused"], again / "STUDY_DONE", again, resumable=True), tmp_path / "logs",
+                   dry_run=False)
+    assert [(r["outcome"], r["resumed"]) for r in provenance.recorded_runs(again)] == [("interrupted", True)]
     times = {"planner": {"wall_s": 2700.0, "resumed": True, "runs": 2, "total_wall_s": 5700.0, "all_runs_recorded": True}}
     assert describe_run({"step_wall_s": times}).endswith("took planner 95 min over 2 runs")
     times["planner"]["all_runs_recorded"] = False  # its first recorded run resumed a checkpoint from before the ledger

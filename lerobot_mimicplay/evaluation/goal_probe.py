@@ -60,6 +60,9 @@ def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, float]:
     dimension, so it reads a difference however small; a controller's linear layer, trained from
     scratch beside other inputs, sees it at its own scale."""
     features = np.asarray(features, dtype=np.float64)
+    if len(features) != len(labels) or len(features) == 0:
+        raise ValueError(f"task_spread needs one label per feature row and at least one row; got {len(features)} rows "
+                         f"and {len(labels)} labels.")
     tasks = sorted(set(labels))
     means = {t: features[[label == t for label in labels]].mean(0) for t in tasks}
     pairs = [(a, b) for i, a in enumerate(tasks) for b in tasks[i + 1 :]]
@@ -69,7 +72,7 @@ def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, float]:
         "rms_norm": float(np.sqrt(np.mean(np.sum(features**2, axis=1)))),
         "between_task_means": between,
         "within_task": within,
-        "between_over_within": between / within if within > 0 else float("inf"),
+        "between_over_within": between / within if within > 0 else None,  # None: every task is one point
     }
 
 

@@ -237,14 +237,14 @@ def dataset_drift(command: list[str], marker: Path) -> list[str]:
 
 def marker_record(
     git_commit: str, datasets: dict[str, str] | None = None, wall_s: float | None = None, resumed: bool = False,
-    machine: dict[str, Any] | None = None, runs: list[dict[str, Any]] | None = None,
+    machine: dict[str, Any] | None = None, runs: dict[str, Any] | None = None,
 ) -> str:
     """What a done-marker holds: the commit that ran the step, when it finished, the fingerprints
     of the datasets it read (`command_datasets`), and how long its last run took (`wall_s`; for a
     training resumed from a checkpoint, `resumed` says that run did only the rest of it), with the
-    number of runs and their summed time where the step kept a ledger (`runs`: `recorded_runs`;
-    `all_runs_recorded` is false when its earliest runs came before the ledger),
-    on which machine and how fast it measured (`machine`: evaluation/machine.py)."""
+    number of runs, their summed time and whether every run is in it, where the step kept a
+    ledger (`runs`: `ledger_summary`), on which machine and how fast it measured (`machine`:
+    evaluation/machine.py)."""
     record: dict[str, Any] = {"git_commit": git_commit, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     if datasets:
         record["datasets"] = datasets
@@ -252,10 +252,7 @@ def marker_record(
         record["wall_s"] = round(float(wall_s), 1)
         record["resumed"] = bool(resumed)
     if runs:
-        record["runs"] = len(runs)
-        record["total_wall_s"] = round(sum(float(run["wall_s"]) for run in runs), 1)
-        # A first recorded run that resumed a checkpoint had runs before the ledger existed.
-        record["all_runs_recorded"] = not runs[0].get("resumed", False)
+        record.update(runs)
     if machine:
         record.update(machine)
     return json.dumps(record) + "\n"
@@ -267,10 +264,10 @@ RUNS_LEDGER = "STUDY_RUNS.jsonl"
 def record_run(
     folder: Path, wall_s: float, outcome: str, resumed: bool, machine: dict[str, Any] | None = None,
 ) -> None:
-    """Append one run of a step (`outcome`: done, stopped or failed; `resumed`: it continued from a
-    checkpoint) to the ledger in its output folder. A training spread over sessions has several
-    runs, on machines of other speeds; the done-marker's `wall_s` is only the last, so the ledger
-    is what gives the whole time."""
+    """Append one run of a step (`outcome`: done, stopped, failed or interrupted; `resumed`: it
+    continued from a checkpoint) to the ledger in its output folder. A training spread over
+    sessions has several runs, on machines of other speeds; the done-marker's `wall_s` is only the
+    last, so the ledger is what gives the whole time."""
     record: dict[str, Any] = {
         "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_s": round(float(wall_s), 1),
@@ -279,24 +276,64 @@ def record_run(
     }
     if machine:
         record.update(machine)
+    _append(folder, record)
+
+
+def record_start(folder: Path) -> None:
+    """Mark the start of a resumed run, so a run killed outright (the machine restarted, SIGKILL),
+    which records no time, still shows in the ledger as missing. A fresh training's folder is made
+    by lerobot-train itself, which refuses one that exists, so its start is not marked: killed
+    before a checkpoint it leaves nothing to resume, and killed after one, the next run resumes and
+    its ledger starts with a resumed run, which says the same."""
+    _append(folder, {"started": datetime.now(timezone.utc).isoformat(timespec="seconds"), "outcome": "started"})
+
+
+def _append(folder: Path, record: dict[str, Any]) -> None:
     with open(folder / RUNS_LEDGER, "a") as handle:
         handle.write(json.dumps(record) + "\n")
 
 
-def recorded_runs(folder: Path) -> list[dict[str, Any]]:
-    """The runs `record_run` kept in `folder`, oldest first (none for a folder made before the ledger)."""
+def _ledger_entries(folder: Path) -> list[dict[str, Any]]:
     path = folder / RUNS_LEDGER
     if not path.exists():
         return []
-    runs = []
+    entries = []
     for line in path.read_text().splitlines():
         try:
             entry = json.loads(line)
         except json.JSONDecodeError:  # a line cut short by a killed runner: the others still count
             continue
-        if isinstance(entry, dict) and isinstance(entry.get("wall_s"), (int, float)):
-            runs.append(entry)
-    return runs
+        if isinstance(entry, dict):
+            entries.append(entry)
+    return entries
+
+
+def recorded_runs(folder: Path) -> list[dict[str, Any]]:
+    """The timed runs `record_run` kept in `folder`, oldest first (none for a folder made before the ledger)."""
+    return [entry for entry in _ledger_entries(folder) if isinstance(entry.get("wall_s"), (int, float))]
+
+
+def ledger_summary(folder: Path) -> dict[str, Any]:
+    """`runs`, `total_wall_s` and `all_runs_recorded` of the ledger in `folder` ({} without one).
+    Not every run is recorded when the first timed run resumed a checkpoint (earlier runs came
+    before the ledger) or when a start has no timed run after it (a run killed outright)."""
+    entries = _ledger_entries(folder)
+    runs = [entry for entry in entries if isinstance(entry.get("wall_s"), (int, float))]
+    if not runs:
+        return {}
+    unmatched, open_start = 0, False
+    for entry in entries:
+        if entry.get("outcome") == "started":
+            unmatched += open_start
+            open_start = True
+        elif entry in runs:
+            open_start = False
+    unmatched += open_start
+    return {
+        "runs": len(runs),
+        "total_wall_s": round(sum(float(run["wall_s"]) for run in runs), 1),
+        "all_runs_recorded": not runs[0].get("resumed", False) and unmatched == 0,
+    }
 
 
 def read_marker(marker: Path) -> dict[str, Any]:

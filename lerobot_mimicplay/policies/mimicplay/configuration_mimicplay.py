@@ -122,8 +122,8 @@ class MimicPlayConfig(PreTrainedConfig):
     # GC-BC only (`use_planner=false`), the same for its trainable view encoders: the current
     # left/right images of the last `conditioning_grad_frames` window frames carry gradient, the
     # earlier ones are encoded without it, and every goal image always carries it. Those encoders
-    # see 2 views x (10 window frames + goal) per sample, 3.5x the wrist's images, so their backward
-    # pass is most of a GC-BC step. null: all frames (the paper).
+    # see 2 views x (10 window frames + goal) per sample, 2.2x the wrist's 10 images, so their
+    # backward pass is most of a GC-BC step. null: all frames (the paper).
     conditioning_grad_frames: int | None = None
     # Training only: shift each window's wrist images by up to this many pixels (pad-and-crop, one
     # shift per window; policies/common/augment.py). 0: none (the paper's text names none).
