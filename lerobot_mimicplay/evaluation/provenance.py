@@ -308,9 +308,14 @@ def _ledger_entries(folder: Path) -> list[dict[str, Any]]:
     return entries
 
 
+def _is_timed_run(entry: dict[str, Any]) -> bool:
+    """A line `record_run` wrote (a `record_start` line has no time)."""
+    return isinstance(entry.get("wall_s"), (int, float))
+
+
 def recorded_runs(folder: Path) -> list[dict[str, Any]]:
     """The timed runs `record_run` kept in `folder`, oldest first (none for a folder made before the ledger)."""
-    return [entry for entry in _ledger_entries(folder) if isinstance(entry.get("wall_s"), (int, float))]
+    return [entry for entry in _ledger_entries(folder) if _is_timed_run(entry)]
 
 
 def ledger_summary(folder: Path) -> dict[str, Any]:
@@ -318,7 +323,7 @@ def ledger_summary(folder: Path) -> dict[str, Any]:
     Not every run is recorded when the first timed run resumed a checkpoint (earlier runs came
     before the ledger) or when a start has no timed run after it (a run killed outright)."""
     entries = _ledger_entries(folder)
-    runs = [entry for entry in entries if isinstance(entry.get("wall_s"), (int, float))]
+    runs = [entry for entry in entries if _is_timed_run(entry)]
     if not runs:
         return {}
     unmatched, open_start = 0, False
@@ -326,7 +331,7 @@ def ledger_summary(folder: Path) -> dict[str, Any]:
         if entry.get("outcome") == "started":
             unmatched += open_start
             open_start = True
-        elif entry in runs:
+        elif _is_timed_run(entry):
             open_start = False
     unmatched += open_start
     return {
