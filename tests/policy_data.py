@@ -298,6 +298,16 @@ def observation_from_window(batch: dict, step: int = -1) -> dict:
     return obs
 
 
+def load_benchmark(name: str):
+    """A script of benchmarks/ as a module (they are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 # ---------------------------------------------------------------------------------- fixtures
 import pytest  # noqa: E402  (fixtures below are imported by the test modules that use them)
 

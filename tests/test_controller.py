@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-from pathlib import Path
 
 import pytest
 import torch
@@ -12,6 +11,7 @@ from policy_data import (  # noqa: F401  (fixtures)
     single_thread_torch,
     TINY_CONTROLLER,
     human_play_root,
+    load_benchmark,
     observation_from_window,
     planner_checkpoint,
     prompts_root,
@@ -26,7 +26,6 @@ from lerobot_mimicplay.hub import LocalPathError
 from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPlayConfig, StepDecaySchedulerConfig
 from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy, window_frame_indices
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture
@@ -374,13 +373,9 @@ def test_a_goal_index_in_the_batch_replaces_the_sampled_goal(robot_demos_root, p
 
 
 def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_checkpoint, tmp_path):
-    import importlib.util
-
     import numpy as np
 
-    spec = importlib.util.spec_from_file_location("controller_goal_use", REPO / "benchmarks" / "controller_goal_use.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_benchmark("controller_goal_use")
     bounds = {0: (0, 10), 1: (10, 30), 2: (30, 40), 3: (40, 50)}
     tasks = {0: "a", 1: "a", 2: "b", 3: "c"}
     swapped = script.swapped_goals(np.array([0, 9, 20, 39, 45]), np.array([0, 0, 1, 2, 3]), bounds, tasks)

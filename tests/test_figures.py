@@ -3,7 +3,6 @@ decoded plans, embeddings and the domain-mixing score, rollout GIFs, and the com
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 import sys
@@ -14,6 +13,7 @@ import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
     human_play_root,
+    load_benchmark,
     planner_checkpoint,
     prompts_root,
     robot_demos_root,
@@ -32,7 +32,6 @@ from lerobot_mimicplay.evaluation.rollouts import BANNER_PX, rollout_gifs, side_
 from lerobot_mimicplay.hand_tracking.calibration import CalibrationError, CameraCalibration
 from lerobot_mimicplay.policies.common.frames import torchcodec_loads
 
-REPO = Path(__file__).resolve().parents[1]
 META = {"recipe": "cpu", "git_commit": "abc", "machine": "test"}
 
 
@@ -279,15 +278,8 @@ def test_rollout_gif_from_lerobot_eval_layout_and_prompt_dataset(prompts_root, t
 
 
 # ------------------------------------------------------------------------------------- command
-def _figures_command():
-    spec = importlib.util.spec_from_file_location("kitchen_figures", REPO / "benchmarks" / "kitchen_figures.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_command_names_the_missing_checkpoint_and_the_command_that_makes_it(tmp_path, capsys):
-    command = _figures_command()
+    command = load_benchmark("kitchen_figures")
     with pytest.raises(SystemExit, match="kitchen_study.py --methods mimicplay --seeds 0") as error:
         command.main(["--plans", "--work-dir", str(tmp_path)])
     assert str(tmp_path / "runs" / "mimicplay" / "seed_0" / "planner") in str(error.value)
@@ -299,7 +291,7 @@ def test_command_names_the_missing_checkpoint_and_the_command_that_makes_it(tmp_
 def test_command_draws_the_bar_chart_beside_the_results(tmp_path):
     _results(tmp_path / "kitchen.json").write(META)
     (tmp_path / "kitchen.png").unlink()
-    assert _figures_command().main(["--bars", "--results", str(tmp_path / "kitchen.json")]) == 0
+    assert load_benchmark("kitchen_figures").main(["--bars", "--results", str(tmp_path / "kitchen.json")]) == 0
     _is_png(tmp_path / "kitchen.png")
 
 
@@ -316,17 +308,8 @@ def test_figure_frames_spread_over_episodes_and_task_phases(robot_demos_root):
     assert len(many) == len(set(many)) == 7 and {episode_of[i] for i, _ in many} == {0, 1, 2}
 
 
-def _benchmark(name: str):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_planner_checkpoint, robot_demos_root):
-    accuracy = _benchmark("planner_accuracy")
+    accuracy = load_benchmark("planner_accuracy")
     gmm = accuracy.planner_accuracy(planner_checkpoint, robot_demos_root, frames=6, horizon=4)
     assert gmm["frames"] == 6 and gmm["goal_horizon"] == 4
     assert 0 <= gmm["nearest_mode_error_m"] <= gmm["heaviest_mode_error_m"]
@@ -347,7 +330,7 @@ def test_planner_accuracy_reports_modes_and_baselines(planner_checkpoint, mse_pl
 def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossless(planner_checkpoint, tmp_path):
     from policy_data import make_robot_demos, saved_controller_checkpoint
 
-    shift = _benchmark("frame_format_shift")
+    shift = load_benchmark("frame_format_shift")
     lossless_root = make_robot_demos(tmp_path / "lossless", episodes=2, frames_per_episode=20)
     video_root = make_robot_demos(tmp_path / "video", episodes=2, frames_per_episode=20, use_videos=True)
     lossless, video = shift.open_pair(lossless_root, video_root, OBS_EFFECTOR_POSITION, OBS_EFFECTOR_VALID)
@@ -386,7 +369,7 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
 def test_frame_format_shift_refuses_datasets_that_are_not_the_same_episodes(tmp_path):
     from policy_data import make_robot_demos
 
-    shift = _benchmark("frame_format_shift")
+    shift = load_benchmark("frame_format_shift")
     first = make_robot_demos(tmp_path / "first", episodes=2, frames_per_episode=20)
     other_seed = make_robot_demos(tmp_path / "other", episodes=2, frames_per_episode=20, seed=1)
     fewer = make_robot_demos(tmp_path / "fewer", episodes=1, frames_per_episode=20)
@@ -399,7 +382,7 @@ def test_frame_format_shift_refuses_datasets_that_are_not_the_same_episodes(tmp_
 def test_decoding_benchmark_reads_current_frames_windows_and_goals_of_each_variant(tmp_path):
     from policy_data import make_robot_demos
 
-    bench = _benchmark("bench_decoding")
+    bench = load_benchmark("bench_decoding")
     lossless = make_robot_demos(tmp_path / "lossless", episodes=2, frames_per_episode=20)
     video = make_robot_demos(tmp_path / "video", episodes=2, frames_per_episode=20, use_videos=True)
     chosen = bench.variants(video, lossless)
@@ -415,7 +398,7 @@ def test_decoding_benchmark_reads_current_frames_windows_and_goals_of_each_varia
 
 
 def test_goal_horizon_stats_counts_clamped_goals_and_subgoals_ahead(tmp_path, capsys):
-    script = _benchmark("goal_horizon_stats")
+    script = load_benchmark("goal_horizon_stats")
     episodes = [{"task_name": "task_1", "frames": 10, "completed_at_frame": [2, 5, 9]}]
     stats = script.horizon_stats(episodes, 4, 4, gap=5, first_frames=2)["task_1"]
     # goals min(i + 4, 9) for i = 0..9: frames 5..9 are clamped; distances 4,4,4,4,4,4,3,2,1,0

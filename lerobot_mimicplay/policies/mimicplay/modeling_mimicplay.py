@@ -31,6 +31,7 @@ from lerobot_mimicplay.policies.common.augment import random_shift
 from lerobot_mimicplay.policies.common.frames import DatasetFrames, sample_goal_indices
 from lerobot_mimicplay.policies.common.gmm import (
     GaussianMixtureHead,
+    MixtureParams,
     mixture_log_prob,
     mixture_most_likely_mean,
     mixture_sample,
@@ -311,6 +312,21 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
     # ---------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Any], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
+        params, info = self.window_mixture(batch)
+        nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
+        keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
+        keep = keep.to(nll.device).float()
+        per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
+        loss = (nll * keep).sum() / keep.sum().clamp(min=1)
+        info = {"action_nll": loss.item(), **info}
+        if self.config.wrist_encoder_train_steps is not None:
+            self._count_wrist_training_step()
+        return (per_sample if reduction == "none" else loss), info
+
+    def window_mixture(self, batch: dict[str, Any]) -> tuple[MixtureParams, dict[str, float]]:
+        """The action mixture at every position of the batch's windows ((B, T) leading dims), before
+        forward's loss; one goal per window (`GOAL_INDEX` or sampled). Public so that a diagnostic can
+        set it beside select_action on the same frames (benchmarks/inference_parity.py)."""
         cfg = self.config
         wrist = batch[cfg.wrist_image_key]
         if wrist.ndim != 5:
@@ -337,17 +353,10 @@ class MimicPlayPolicy(PreTrainedPolicy):
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
         wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
         hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning))
-        params = self.action_head(self.head(hidden))
-        nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
-        keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
-        keep = keep.to(nll.device).float()
-        per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
-        loss = (nll * keep).sum() / keep.sum().clamp(min=1)
-        info = {"action_nll": loss.item(), "planner_frames_encoded": float(encoded)}
+        info = {"planner_frames_encoded": float(encoded)}
         if cfg.wrist_encoder_train_steps is not None:
             info["wrist_frames_encoded"] = float(wrist_encoded)
-            self._count_wrist_training_step()
-        return (per_sample if reduction == "none" else loss), info
+        return self.action_head(self.head(hidden)), info
 
     def _count_wrist_training_step(self) -> None:
         """One more training step for a wrist encoder that is still trained; freeze it at the limit."""
