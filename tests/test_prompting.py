@@ -131,6 +131,14 @@ def test_prompt_time_scale_matches_tasks_like_the_library():
     assert prompt_time_scale(["unknown"], 100, lengths) is None
 
 
+def test_the_wait_before_a_forced_advance_follows_the_prompts_pace():
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import scaled_max_wait
+
+    assert scaled_max_wait(5, 1.0) == 5
+    assert scaled_max_wait(5, 0.344) == 16  # the study's human prompts: one frame per 17 steps, not per 6
+    assert scaled_max_wait(5, 2.0) == 2 and scaled_max_wait(0, 3.0) == 0  # slower prompts: shorter waits
+
+
 def test_a_faster_prompt_gets_a_proportionally_shorter_gap(robot_demos_root, planner_checkpoint, prompts_root, tmp_path):
     torch.manual_seed(0)
     policy = tiny_controller_policy(
@@ -151,6 +159,10 @@ def test_a_faster_prompt_gets_a_proportionally_shorter_gap(robot_demos_root, pla
     assert faster.time_scale == 0.5
     assert faster.goal_gap == round(policy.config.prompt_goal_gap * 0.5)
     assert faster.search_window == max(1, round(policy.config.prompt_search_window * 0.5))
+    # A stalled robot's goal is pushed on one prompt frame per max_wait + 1 steps: twice as long a
+    # wait in a prompt twice as fast keeps that push at the same pace in task time.
+    assert faster.max_wait == 2 * (policy.config.prompt_max_wait + 1) - 1
+    assert same_pace.max_wait == policy.config.prompt_max_wait
 
     obs["task"] = ["task_2"]  # a task the demos lack: the library's pace on the tasks they have stands in
     policy.config.demo_lengths = {"task_1": 80.0, "task_3": 40.0}  # its task_1 and task_3 prompts: x0.5, x1

@@ -560,7 +560,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
                 cfg.prompt_mode,
                 round(cfg.prompt_goal_gap * scale),
                 max(1, round(cfg.prompt_search_window * scale)),
-                cfg.prompt_max_wait,
+                scaled_max_wait(cfg.prompt_max_wait, scale),
                 episode,
                 time_scale=scale,
             )
@@ -658,6 +658,13 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """A chunk of one action (B, 1, action_dim); advances the episode state like select_action."""
         return self.select_action(batch)[:, None]
+
+
+def scaled_max_wait(max_wait: int, scale: float) -> int:
+    """`prompt_max_wait` for a prompt at `scale` x the demos' pace. A stalled robot's goal is moved
+    one prompt frame per max_wait + 1 steps; a frame of a prompt 3x faster is 3x as much of the task,
+    so the wait grows 3x and the forced pace stays the same in task time (unchanged at scale 1)."""
+    return max(0, round((max_wait + 1) / scale) - 1)
 
 
 def window_frame_indices(index: Tensor, episode_start: Tensor, length: int) -> Tensor:
