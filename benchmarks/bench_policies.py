@@ -8,7 +8,7 @@ Prints nine tables (all numbers measured in this run, on whatever the machine wa
    in this process, interleaved call by call, for every `inference_acceleration` (the default
    `auto` first) and ACT also under bf16 autocast; plus each variant's largest action difference
    from the float32 `fused` one. Target: MimicPlay p50 <= 25 ms.
-2. Stage-2 training samples/s at batch 16 with the frozen planner's features recomputed
+2. Stage-2 training samples/s at batch 16 (--batch-size) with the frozen planner's features recomputed
    (`planner_feature_reuse=none`), reused within a batch (`batch`) and cached across steps
    (`cache`, warm), through LeRobot's DataLoader and the policy's preprocessor.
 3. Data loading of goal frames and future trajectories: the policy-side reads (common/frames.py)
@@ -629,7 +629,7 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench_policies_"))
     try:
         data = _datasets(work / "data", args.episodes, args.frames, use_videos=not args.images)
-        results = {"threads": torch.get_num_threads(), "torch": torch.__version__,
+        results = {"threads": torch.get_num_threads(), "torch": torch.__version__, "batch_size": args.batch_size,
                    "load_average_at_start": list(os.getloadavg())}
         if "latency" in parts:
             results["latency"] = bench_latency(data, work, args.calls, compile_too=not args.no_compile)
@@ -658,8 +658,8 @@ def main() -> None:
         shutil.rmtree(work, ignore_errors=True)
 
 
-def _print_precision(p: dict) -> None:
-    print("training step, float32 vs bf16 autocast (--policy.use_amp=true), batch 16, paper size, interleaved")
+def _print_precision(p: dict, batch: int) -> None:
+    print(f"training step, float32 vs bf16 autocast (--policy.use_amp=true), batch {batch}, paper size, interleaved")
     for stage in ("planner", "controller"):
         f32, bf16 = p[stage]["float32"], p[stage]["bf16 autocast"]
         print(f"  {stage:10s} float32 {f32['median_step_s']:.2f} s/step ({f32['samples_per_s']:.2f} samples/s)  "
@@ -677,6 +677,7 @@ def _print_pair(w: dict, speedup_key: str, title: str) -> None:
 
 
 def _print_tables(r: dict) -> None:
+    batch = r.get("batch_size", 16)  # files written before it was recorded all used 16
     print()
     print(f"threads {r['threads']}, load average (1/5/15 min) at start {r['load_average_at_start']}, "
           f"at end {r['load_average_at_end']} (2 cores, shared with other engineers)")
@@ -694,28 +695,28 @@ def _print_tables(r: dict) -> None:
         print("  max |action - fused float32 action| over 20 steps (normalised units): "
               + ", ".join(f"{k} {v:.1e}" for k, v in lat["max_action_diff_vs_fused_float32"].items()))
     if "precision" in r:
-        _print_precision(r["precision"])
+        _print_precision(r["precision"], batch)
     if "wrist_grad" in r:
         _print_pair(r["wrist_grad"], "speedup_last2_vs_all",
                     "stage-2 training step under bf16 autocast, wrist encoder trained through all 10 frames vs the last 2 "
-                    "(wrist_grad_frames=2), batch 16, paper size, interleaved")
+                    f"(wrist_grad_frames=2), batch {batch}, paper size, interleaved")
     if "wrist_frozen" in r:
         _print_pair(r["wrist_frozen"], "speedup_frozen_vs_trained",
                     "stage-2 training step in float32, wrist encoder trained (last 2 frames) vs frozen with cached features "
-                    "(wrist_encoder_train_steps), batch 16, paper size, caches warm, interleaved")
+                    f"(wrist_encoder_train_steps), batch {batch}, paper size, caches warm, interleaved")
     if "gcbc_grad" in r:
         _print_pair(r["gcbc_grad"], "speedup_last2_vs_all",
                     f"GC-BC training step ({r['gcbc_grad']['precision']}), view encoders trained through all 10 frames vs "
-                    "the last 2 (conditioning_grad_frames=2), wrist through the last 2, batch 16, paper size, interleaved")
+                    f"the last 2 (conditioning_grad_frames=2), wrist through the last 2, batch {batch}, paper size, interleaved")
     if "stages" in r:
-        print("training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch 16, interleaved")
+        print(f"training step under bf16 autocast, ResNet-18 trunk with 4 residual stages (paper) vs 3, batch {batch}, interleaved")
         for stage in ("planner", "controller"):
             st = r["stages"][stage]
             print(f"  {stage:10s} 4 stages {st['4 stages']['median_step_s']:.2f} s/step  "
                   f"3 stages {st['3 stages']['median_step_s']:.2f} s/step  speed-up {st['speedup_3_vs_4']:.2f}x")
     if "training" in r:
         tr = r["training"]
-        print("stage-2 training, batch 16, paper size (median over timed steps)")
+        print(f"stage-2 training, batch {batch}, paper size (median over timed steps)")
         for reuse in ("none", "batch", "cache"):
             t = tr[reuse]
             print(f"  planner_feature_reuse={reuse:6s} {t['samples_per_s']:6.2f} samples/s  step {t['median_step_s']:.2f} s "
