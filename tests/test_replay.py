@@ -79,6 +79,33 @@ def test_progress_prompting_moves_the_goal_along_the_replayed_episode(robot_demo
     torch.testing.assert_close(replay.select_action[same], replay.forward[same], rtol=1e-4, atol=1e-4)
 
 
+def jumping_goal(self, effector):
+    """A prompt whose goal jumps between its first and last frame every step (PromptProgress.next_goal)."""
+    goal = 0 if self.steps % 2 else self.length - 1
+    self.steps += 1
+    self.history.append(goal)
+    return goal
+
+
+@pytest.mark.parametrize("history_goal", ["per_step", "current"])
+def test_history_goal_current_gives_every_token_this_steps_goal_as_training_does(
+    robot_demos_root, planner_checkpoint, monkeypatch, history_goal
+):
+    from lerobot_mimicplay.policies.mimicplay.prompting import PromptProgress
+
+    monkeypatch.setattr(PromptProgress, "next_goal", jumping_goal)
+    policy = controller(robot_demos_root, planner_checkpoint, history_goal=history_goal)
+    pre, dataset = replay_setup(policy, robot_demos_root)
+    replay = replay_episode(policy, pre, dataset, episode=0, batch_size=16)
+    assert replay.summary()["goals_distinct"] == 2
+    gap = (replay.select_action - replay.forward).abs()
+    # Measured here: 9e-8 with "current", 3e-4 with "per_step" (a tiny untrained model reads its goal little).
+    if history_goal == "current":  # forward's one goal per window is what every token saw
+        assert gap.max() < 1e-6
+    else:  # the tokens of earlier steps kept the other goal
+        assert gap[1:].max() > 3e-5
+
+
 def test_replay_refuses_a_prompt_dataset_it_cannot_index(robot_demos_root, planner_checkpoint, human_play_root):
     policy = controller(robot_demos_root, planner_checkpoint)
     pre, dataset = replay_setup(policy, robot_demos_root)

@@ -36,6 +36,7 @@ from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
+HISTORY_GOALS = ("per_step", "current")
 ACTION_SELECTION = ("mode", "sampled_mode", "sample")
 
 
@@ -169,6 +170,11 @@ class MimicPlayConfig(PreTrainedConfig):
     prompt_max_wait: int = 5
     prompt_time_scaling: bool = True
     demo_lengths: dict[str, float] = field(default_factory=dict)
+    # The goal behind the plans of the T - 1 earlier tokens at inference. "per_step": each token keeps
+    # the plan made with its own step's goal. "current": every step makes their plans again with this
+    # step's goal, as training gives all positions of a window one goal (T planner MLP calls a step
+    # instead of one; the image features are kept, not recomputed).
+    history_goal: str = "per_step"
     # Gradient-free modules in select_action (docs/policies.md, "Speed"): "fused" folds BatchNorm
     # into the convolutions (float32; also what the frozen planner uses in training), "bf16" runs
     # the three encoders as one grouped bfloat16 network and the transformer in bfloat16 (fastest
@@ -254,6 +260,7 @@ class MimicPlayConfig(PreTrainedConfig):
         for name, value, choices in (
             ("planner_feature_reuse", self.planner_feature_reuse, PLANNER_FEATURE_REUSE),
             ("prompt_mode", self.prompt_mode, PROMPT_MODES),
+            ("history_goal", self.history_goal, HISTORY_GOALS),
             ("action_selection", self.action_selection, ACTION_SELECTION),
             ("inference_acceleration", self.inference_acceleration, INFERENCE_ACCELERATIONS),
         ):

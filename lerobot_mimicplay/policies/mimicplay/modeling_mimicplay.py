@@ -206,7 +206,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
     def reset(self) -> None:
         """Start of an episode: forget the token history and the prompt progress of every env."""
-        self._history: deque[Tensor] | None = None
+        self._history: deque[tuple[Tensor, ...]] | None = None
         self._progress: dict[int, tuple[str, PromptProgress]] = {}
 
     def get_optim_params(self) -> Any:
@@ -639,14 +639,23 @@ class MimicPlayPolicy(PreTrainedPolicy):
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
         goal = torch.stack(goal_rows)
         current, wrist_features = self._encode_step(batch, stand_ins)
-        conditioning = self._conditioning(current, goal, effector)
-        token = self._tokens(wrist_features, state, conditioning)
-        if self._history is None or self._history[0].shape[0] != n:
-            # Pad like LeRobot pads training windows at an episode start: copies of the first step.
-            self._history = deque([token] * cfg.context_length, maxlen=cfg.context_length)
+        if cfg.history_goal == "per_step":
+            entry: tuple[Tensor, ...] = (self._tokens(wrist_features, state, self._conditioning(current, goal, effector)),)
         else:
-            self._history.append(token)
-        hidden = stand_ins["transformer"](torch.stack(list(self._history), dim=1), last_only=True)[:, -1]
+            entry = (wrist_features, state, current, effector)
+        if self._history is None or self._history[0][0].shape[0] != n:
+            # Pad like LeRobot pads training windows at an episode start: copies of the first step.
+            self._history = deque([entry] * cfg.context_length, maxlen=cfg.context_length)
+        else:
+            self._history.append(entry)
+        steps = [torch.stack(parts, dim=1) for parts in zip(*self._history)]  # each (N, T, ...)
+        if cfg.history_goal == "per_step":
+            tokens = steps[0]
+        else:
+            wrist_h, state_h, current_h, effector_h = steps
+            conditioning = self._conditioning(current_h, goal[:, None].expand_as(current_h), effector_h)
+            tokens = self._tokens(wrist_h, state_h, conditioning)
+        hidden = stand_ins["transformer"](tokens, last_only=True)[:, -1]
         params = self.action_head(self.head(hidden))
         if cfg.action_selection == "sample":
             return mixture_sample(params)
