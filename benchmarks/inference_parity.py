@@ -10,6 +10,8 @@ that forward can be given every goal select_action picked:
 - `progress`: the checkpoint's own prompting (as in lerobot-eval), the replayed episode being its
   own prompt. Select_action's token history then holds the goals of earlier steps, forward one goal
   per window: the gap measures what that difference costs.
+- `progress_current_goal`: the same with `history_goal=current` (every step remakes the earlier
+  tokens' plans with its goal): the gap must close to rounding again.
 
 Also printed: how far each path's actions are from the recorded ones (open loop, normalised action
 units), per action dimension in the JSON.
@@ -27,7 +29,7 @@ from pathlib import Path
 import torch
 from tqdm import tqdm
 
-MODES = ("fixed_goal", "progress")
+MODES = ("fixed_goal", "progress", "progress_current_goal")
 
 
 def load(folder: Path, dataset_root: Path, mode: str, acceleration: str | None):
@@ -46,6 +48,7 @@ def load(folder: Path, dataset_root: Path, mode: str, acceleration: str | None):
         config.inference_acceleration = acceleration
     if mode == "fixed_goal":
         config.prompt_mode, config.prompt_goal_gap = "fixed_rate", 10**9
+    config.history_goal = "current" if mode == "progress_current_goal" else config.history_goal
     policy = MimicPlayPolicy.from_pretrained(folder, config=config)
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(folder))
     return policy, pre
@@ -94,11 +97,12 @@ def main(argv: list[str] | None = None) -> dict:
             replay = replay_episode(policy, pre, dataset, episode, args.batch_size, args.max_frames)
             rows.append(replay.summary())
             r = rows[-1]
-            print(f"{mode:10s} episode {episode:3d} ({r['task'][:40]}): {r['frames']} frames, {r['goals_distinct']} goals; "
+            print(f"{mode:21s} episode {episode:3d} ({r['task'][:40]}): {r['frames']} frames, {r['goals_distinct']} goals; "
                   f"|select_action - forward| max {r['parity_max_abs']:.2e} mean {r['parity_mean_abs']:.2e}; "
                   f"vs recorded: select_action {r['select_action_vs_recorded_mean_abs']:.3f}, "
                   f"forward {r['forward_vs_recorded_mean_abs']:.3f}")
-        results["modes"][mode] = {"inference_acceleration": policy.config.inference_acceleration, "episodes": rows}
+        results["modes"][mode] = {"inference_acceleration": policy.config.inference_acceleration,
+                                  "history_goal": policy.config.history_goal, "episodes": rows}
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2))

@@ -125,9 +125,11 @@ def test_parity_benchmark_replays_a_checkpoint_in_both_modes(robot_demos_root, p
     results = script.main(["--policy", str(folder), "--dataset", str(robot_demos_root), "--max-frames", "12",
                            "--batch-size", "5", "--json", str(out)])
     assert results == json.loads(out.read_text())
-    fixed, progress = (results["modes"][m]["episodes"] for m in ("fixed_goal", "progress"))
+    fixed, progress, current = (results["modes"][m]["episodes"] for m in script.MODES)
     assert [r["episode"] for r in fixed] == [0, 1, 2] and all(r["frames"] == 12 for r in fixed)
     assert all(r["goals_distinct"] == 1 and r["parity_max_abs"] < 1e-4 for r in fixed)
     assert all(r["goals_distinct"] > 1 for r in progress)  # the goal moves with the replayed effector
+    assert results["modes"]["progress_current_goal"]["history_goal"] == "current"
+    assert all(r["parity_max_abs"] < 1e-4 for r in current)
     with pytest.raises(SystemExit):
         script.main(["--policy", str(folder), "--dataset", str(robot_demos_root), "--modes", "open_loop"])
