@@ -6,9 +6,12 @@ that forward can be given every goal select_action picked:
 
 - `fixed_goal`: the goal is the prompt's last frame at every step (a goal gap past the episode's
   end). Forward and select_action then see the same frames and goals, and must agree up to the
-  inference stand-ins' rounding; a larger gap is a bug in the inference path.
-- `progress`: the checkpoint's own prompting (as in lerobot-eval), the replayed episode being its
-  own prompt. Select_action's token history then holds the goals of earlier steps, forward one goal
+  inference stand-ins' rounding (float32 `fused`: ~1e-6; `bf16`, the default on AMX CPUs, rounds
+  far more: pass `--acceleration fused` to test the code rather than the precision); a larger gap
+  is a bug in the policy's inference path (one env; the post-processor and lerobot-eval's
+  observation conversion are not part of it).
+- `progress`: the checkpoint's own prompting (as in lerobot-eval). The prompt of a task is its
+  first episode in the dataset, so the first replayed episode of each task is its own prompt. Select_action's token history then holds the goals of earlier steps, forward one goal
   per window: the gap measures what that difference costs.
 - `progress_current_goal`: the same with `history_goal=current` (every step remakes the earlier
   tokens' plans with its goal): the gap must close to rounding again.
@@ -71,7 +74,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--per-task", type=int, default=1, help="episodes replayed per task")
     parser.add_argument("--max-frames", type=int, default=None, help="replay only each episode's first N frames")
     parser.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {MODES}")
-    parser.add_argument("--acceleration", help="override the checkpoint's inference_acceleration (auto, none, fused, bf16, compile)")
+    parser.add_argument("--acceleration", help="override the checkpoint's inference_acceleration (auto, none, fused, bf16, "
+                        "compile); the JSON records what it resolved to")
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args(argv)
@@ -83,6 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
     from lerobot.datasets.factory import resolve_delta_timestamps
 
     from lerobot_mimicplay.evaluation.replay import replay_episode
+    from lerobot_mimicplay.policies.common.bf16_inference import resolve_acceleration
 
     meta = LeRobotDataset("local/replay", root=args.dataset).meta
     episodes = chosen_episodes(meta, args.per_task)
@@ -101,8 +106,12 @@ def main(argv: list[str] | None = None) -> dict:
                   f"|select_action - forward| max {r['parity_max_abs']:.2e} mean {r['parity_mean_abs']:.2e}; "
                   f"vs recorded: select_action {r['select_action_vs_recorded_mean_abs']:.3f}, "
                   f"forward {r['forward_vs_recorded_mean_abs']:.3f}")
-        results["modes"][mode] = {"inference_acceleration": policy.config.inference_acceleration,
-                                  "history_goal": policy.config.history_goal, "episodes": rows}
+        results["modes"][mode] = {
+            "inference_acceleration": policy.config.inference_acceleration,
+            "inference": resolve_acceleration(policy.config.inference_acceleration, policy.config.device),
+            "history_goal": policy.config.history_goal,
+            "episodes": rows,
+        }
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=2))

@@ -27,7 +27,6 @@ from lerobot_mimicplay.policies.mimicplay.configuration_mimicplay import MimicPl
 from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import MimicPlayPolicy, window_frame_indices
 
 
-
 @pytest.fixture
 def controller(robot_demos_root, planner_checkpoint, prompts_root):
     torch.manual_seed(0)

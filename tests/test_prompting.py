@@ -3,7 +3,6 @@ using the right prompt frame per env and step."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import pytest

@@ -36,8 +36,14 @@ def replay_setup(policy, root):
 
 def controller(robot_demos_root, planner_checkpoint, **overrides):
     torch.manual_seed(0)
+    # float32 "fused" everywhere: "auto" would pick bf16 on AMX/AVX512-BF16 CPUs and CUDA, whose rounding
+    # is far above these tolerances.
     return tiny_controller_policy(
-        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(robot_demos_root), **overrides
+        robot_demos_root,
+        planner_path=str(planner_checkpoint),
+        prompt_dataset_root=str(robot_demos_root),
+        inference_acceleration="fused",
+        **overrides,
     )
 
 
@@ -75,7 +81,7 @@ def test_progress_prompting_moves_the_goal_along_the_replayed_episode(robot_demo
     # The steps whose last T tokens all had the same goal agree exactly; the others carry older goals.
     t = policy.config.context_length
     same = torch.tensor([bool((goals[max(0, i - t + 1) : i + 1] == goals[i]).all()) for i in range(len(goals))])
-    assert same.any()
+    assert same[t:].sum() >= 3  # beyond the padded start: the last steps, where the goal is clamped
     torch.testing.assert_close(replay.select_action[same], replay.forward[same], rtol=1e-4, atol=1e-4)
 
 
@@ -123,13 +129,14 @@ def test_parity_benchmark_replays_a_checkpoint_in_both_modes(robot_demos_root, p
     script = load_benchmark("inference_parity")
     out = tmp_path / "parity.json"
     results = script.main(["--policy", str(folder), "--dataset", str(robot_demos_root), "--max-frames", "12",
-                           "--batch-size", "5", "--json", str(out)])
+                           "--batch-size", "5", "--acceleration", "fused", "--json", str(out)])
     assert results == json.loads(out.read_text())
     fixed, progress, current = (results["modes"][m]["episodes"] for m in script.MODES)
     assert [r["episode"] for r in fixed] == [0, 1, 2] and all(r["frames"] == 12 for r in fixed)
     assert all(r["goals_distinct"] == 1 and r["parity_max_abs"] < 1e-4 for r in fixed)
     assert all(r["goals_distinct"] > 1 for r in progress)  # the goal moves with the replayed effector
     assert results["modes"]["progress_current_goal"]["history_goal"] == "current"
+    assert all(results["modes"][m]["inference"] == "fused" for m in script.MODES)
     assert all(r["parity_max_abs"] < 1e-4 for r in current)
     with pytest.raises(SystemExit):
         script.main(["--policy", str(folder), "--dataset", str(robot_demos_root), "--modes", "open_loop"])

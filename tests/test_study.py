@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from policy_data import load_benchmark
 
 from lerobot_mimicplay.evaluation import provenance, study
 from lerobot_mimicplay.evaluation.results import LONG_HORIZON, SUBGOAL
@@ -131,7 +132,7 @@ def test_eval_behaviour_counts_the_first_subgoal_each_episode_achieved(tmp_path,
     with pytest.raises(ValueError, match="unknown subgoals"):
         summarise([{"task": "task_1", "achieved_any": [["fly_away", 3]]}])
 
-    script = load_script("eval_behaviour")
+    script = load_benchmark("eval_behaviour")
     script.main(["--work-dir", str(tmp_path), "--json", str(tmp_path / "out.json")])
     table = capsys.readouterr().out
     # No success counts in these records: 0/4; the first "first" column is open_microwave.
@@ -143,7 +144,7 @@ def test_eval_behaviour_counts_the_first_subgoal_each_episode_achieved(tmp_path,
 
 
 def test_eval_behaviour_compares_evaluations_on_the_same_env_seeds(tmp_path, capsys):
-    script = load_script("eval_behaviour")
+    script = load_benchmark("eval_behaviour")
 
     def evaluation(name: str, completed: list[int]) -> Path:
         folder = tmp_path / name
@@ -265,18 +266,8 @@ def test_each_cell_step_logs_to_its_own_file(tmp_path):
     assert all(log.parent == log_dir for log in logs)
 
 
-def load_script(name: str):
-    """A script of benchmarks/ as a module (the folder is not a package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def load_runner():
-    return load_script("kitchen_study")
+    return load_benchmark("kitchen_study")
 
 
 def test_a_half_run_evaluation_starts_again_from_an_empty_folder(tmp_path):
@@ -768,7 +759,7 @@ def test_the_runner_stops_with_exit_code_3_and_says_how_to_go_on(tmp_path, monke
 def test_a_method_whose_packages_are_missing_stops_before_any_data_is_made(tmp_path, monkeypatch):
     import importlib.util
 
-    script = load_script("kitchen_study")
+    script = load_benchmark("kitchen_study")
     real_find_spec = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "diffusers" else real_find_spec(name, *a))
     assert study.missing_packages(study.parse_methods("act,diffusion")) == {"diffusion": ["diffusers"]}

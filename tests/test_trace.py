@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
     human_play_root,
+    load_benchmark,
     planner_checkpoint,
     make_prompts,
     robot_demos_root,
@@ -26,7 +25,6 @@ from lerobot_mimicplay.evaluation.trace import (
 )
 from lerobot_mimicplay.policies.common.gmm import MixtureParams
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 def test_gripper_open_probability_weighs_each_mode():
@@ -98,9 +96,7 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
 
     # The env gives its task description as the task string: a synthetic prompt video carrying it.
     prompts_root = make_prompts(tmp_path / "prompts", episodes=1, tasks=(TASKS["task_2"].description,))
-    spec = importlib.util.spec_from_file_location("rollout_trace", REPO / "benchmarks" / "rollout_trace.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_benchmark("rollout_trace")
     out = tmp_path / "trace.json"
     script.main(["--policy", str(folder), "--task", "task_2", "--seed", "100000", "--prompts", str(prompts_root),
                  "--image-size", "32", "--episode-length", "6", "--every", "2", "--action-selection", "sampled_mode",

@@ -5,8 +5,10 @@ different code: forward encodes whole windows with the training modules and read
 from the dataset; select_action encodes one step with the inference stand-ins (fused, compiled or
 bf16 copies), keeps the tokens of the last T - 1 steps and takes its goal from a prompt video. Fed
 the same frames and goals, they must give the same action; where they do not, the inference path
-has a bug that no training loss can show. The replay also says how far the actions of each path
-are from the ones recorded (open loop: the recorded frames, not the policy's own).
+has a bug that no training loss can show. Covered: the policy's own inference path, for one env;
+not the post-processor (unnormalising) nor lerobot-eval's conversion of env observations. The
+replay also says how far the actions of each path are from the ones recorded (open loop: the
+recorded frames, not the policy's own).
 
 The prompt dataset must be the replayed dataset itself, so that every goal select_action picks is
 a frame forward can read by index.
@@ -23,6 +25,7 @@ from torch import Tensor
 
 from lerobot.utils.constants import ACTION
 from lerobot_mimicplay.policies.common.gmm import mixture_most_likely_mean
+from lerobot_mimicplay.policies.mimicplay.processor_mimicplay import PACKED_LAYOUT_KEY
 
 
 @dataclass
@@ -62,6 +65,8 @@ def step_observation(batch: dict[str, Any], row: int) -> dict[str, Any]:
         if key.startswith("observation.") and not key.endswith("_is_pad")
     }
     obs["task"] = [batch["task"][row]]
+    if PACKED_LAYOUT_KEY in batch:  # the pre-processor's record of a packed state split, checked by select_action
+        obs[PACKED_LAYOUT_KEY] = batch[PACKED_LAYOUT_KEY]
     return obs
 
 
@@ -86,7 +91,7 @@ def replay_episode(
 ) -> EpisodeReplay:
     """Replay `episode` of `dataset` (a LeRobotDataset built with the policy's delta timestamps), or
     its first `max_frames` frames, through select_action and through window_mixture with the goals
-    select_action used."""
+    select_action used. Env 0 only; the policy is left reset-able, attached to `dataset`."""
     from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
 
     cfg = policy.config

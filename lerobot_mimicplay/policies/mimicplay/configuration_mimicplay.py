@@ -159,7 +159,8 @@ class MimicPlayConfig(PreTrainedConfig):
     # goal is `prompt_goal_gap` frames ahead of it. "fixed_rate": goal = gap + step (the paper text).
     # The gap and the window count frames of a robot demo's pace. With `prompt_time_scaling`, a
     # prompt recorded at another pace (a human hand moves ~3x faster than the scripted arm) has both
-    # scaled by (its length / the mean length of the training demos of its task) in "progress" mode;
+    # scaled by (its length / the mean length of the training demos of its task) in "progress" mode,
+    # and `prompt_max_wait` by the inverse (a longer wait per frame of a faster prompt);
     # `demo_lengths` ({task string: mean frames}) is read from the training dataset when the policy is
     # built for training and saved with it. Tasks missing there are not scaled (a warning says so).
     prompt_dataset_repo_id: str | None = None

@@ -643,7 +643,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
             entry: tuple[Tensor, ...] = (self._tokens(wrist_features, state, self._conditioning(current, goal, effector)),)
         else:
             entry = (wrist_features, state, current, effector)
-        if self._history is None or self._history[0][0].shape[0] != n:
+        if self._history is None or len(self._history[0]) != len(entry) or self._history[0][0].shape[0] != n:
             # Pad like LeRobot pads training windows at an episode start: copies of the first step.
             self._history = deque([entry] * cfg.context_length, maxlen=cfg.context_length)
         else:
@@ -670,9 +670,10 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
 
 def scaled_max_wait(max_wait: int, scale: float) -> int:
-    """`prompt_max_wait` for a prompt at `scale` x the demos' pace. A stalled robot's goal is moved
-    one prompt frame per max_wait + 1 steps; a frame of a prompt 3x faster is 3x as much of the task,
-    so the wait grows 3x and the forced pace stays the same in task time (unchanged at scale 1)."""
+    """`prompt_max_wait` for a prompt of time scale `scale` (its length / the demos' mean length:
+    0.344 for a prompt ~3x faster than the demos). A stalled robot's goal is moved one prompt frame
+    per max_wait + 1 steps; a frame of a prompt 3x faster is 3x as much of the task, so the wait
+    grows 3x and the forced pace stays the same in task time (unchanged at scale 1)."""
     return max(0, round((max_wait + 1) / scale) - 1)
 
 

@@ -139,7 +139,7 @@ class PromptProgress:
     search_window: int = 30
     max_wait: int = 5
     episode: int = -1  # the prompt dataset's episode this progress is in
-    time_scale: float = 1.0  # prompt pace / demo pace the gap and the window were scaled by
+    time_scale: float = 1.0  # prompt length / demos' length (< 1: a faster prompt) the gap, window and wait follow
     progress: int = 0
     waited: int = 0
     steps: int = 0
