@@ -162,7 +162,8 @@ class MimicPlayConfig(PreTrainedConfig):
     # scaled by (its length / the mean length of the training demos of its task) in "progress" mode,
     # and `prompt_max_wait` by the inverse (a longer wait per frame of a faster prompt);
     # `demo_lengths` ({task string: mean frames}) is read from the training dataset when the policy is
-    # built for training and saved with it. Tasks missing there are not scaled (a warning says so).
+    # built for training and saved with it. A task missing there (an unseen task) takes the library's
+    # pace, the mean scale of its trained-task prompts (unscaled, with a warning, if it has none).
     prompt_dataset_repo_id: str | None = None
     prompt_dataset_root: str | None = None
     prompt_mode: str = "progress"
