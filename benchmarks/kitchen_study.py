@@ -18,6 +18,7 @@ its cell that came after it, to WORK_DIR/stale/TIME/ (nothing is deleted) and re
 `--stop-after MINUTES` ends the run cleanly within a time budget (a session, a batch job's wall
 time): the step running then is interrupted, its last checkpoint kept, and the runner exits with
 code 3. The same command later resumes it. A cell can so be spread over several shorter runs.
+Ctrl-C (or `kill -INT` to the runner's process group) stops it the same way, with exit code 130.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ RESULTS = REPO / "benchmarks" / "results" / "kitchen.json"
 
 
 STOPPED_AT_DEADLINE = 3  # the exit code of a run stopped by --stop-after
+INTERRUPTED = 130  # the exit code of a run stopped by Ctrl-C / SIGINT (the shell's 128 + 2)
 GRACE_S = 60.0  # how long an interrupted step may take to close its envs and workers before it is killed
 
 
@@ -356,6 +358,10 @@ def main(argv: list[str] | None = None) -> None:
         print(f"Stopped after {args.stop_after:g} min (--stop-after) {stopped}. Run the same command again to "
               "go on from there.", file=sys.stderr)
         sys.exit(STOPPED_AT_DEADLINE)
+    except KeyboardInterrupt:  # Ctrl-C or `kill -INT`: the step was stopped and reaped by execute()
+        print("Interrupted. Finished steps are kept: run the same command again to go on (an interrupted "
+              "training resumes from its last checkpoint; an interrupted evaluation task starts again).", file=sys.stderr)
+        sys.exit(INTERRUPTED)
 
 
 def run_study(args: argparse.Namespace, deadline: float | None) -> None:

@@ -622,6 +622,19 @@ def test_retrain_stale_unpublishes_the_old_cell_at_once_and_publishes_the_redone
     assert run["recipe"] == "cpu" and run["finished"][:4].isdigit()
 
 
+def test_ctrl_c_ends_the_runner_with_a_resume_hint_not_a_traceback(tmp_path, monkeypatch, capsys):
+    runner = load_runner()
+
+    def interrupted(args, deadline):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_study", interrupted)
+    with pytest.raises(SystemExit) as ended:
+        runner.main(["--methods", "act", "--seeds", "0", "--work-dir", str(tmp_path)])
+    assert ended.value.code == runner.INTERRUPTED == 130
+    assert "run the same command again" in capsys.readouterr().err
+
+
 def test_a_step_marker_records_its_wall_time_machine_and_whether_it_resumed(tmp_path, monkeypatch):
     runner = load_runner()
     step = study.Step("controller", ["true"], tmp_path / "out" / "STUDY_DONE", tmp_path / "out", resumable=True)
