@@ -11,8 +11,9 @@ that forward can be given every goal select_action picked:
   is a bug in the policy's inference path (one env; the post-processor and lerobot-eval's
   observation conversion are not part of it).
 - `progress`: the checkpoint's own prompting (as in lerobot-eval). The prompt of a task is its
-  first episode in the dataset, so the first replayed episode of each task is its own prompt. Select_action's token history then holds the goals of earlier steps, forward one goal
-  per window: the gap measures what that difference costs.
+  first episode in the dataset, so the first replayed episode of each task is its own prompt.
+  Select_action's token history then holds the goals of earlier steps, forward one goal per
+  window: the gap measures what that difference costs.
 - `progress_current_goal`: the same with `history_goal=current` (every step remakes the earlier
   tokens' plans with its goal): the gap must close to rounding again.
 
@@ -51,7 +52,8 @@ def load(folder: Path, dataset_root: Path, mode: str, acceleration: str | None):
         config.inference_acceleration = acceleration
     if mode == "fixed_goal":
         config.prompt_mode, config.prompt_goal_gap = "fixed_rate", 10**9
-    config.history_goal = "current" if mode == "progress_current_goal" else config.history_goal
+    if mode == "progress_current_goal":
+        config.history_goal = "current"
     policy = MimicPlayPolicy.from_pretrained(folder, config=config)
     pre, _ = make_pre_post_processors(policy.config, pretrained_path=str(folder))
     return policy, pre
