@@ -780,3 +780,24 @@ def test_a_method_whose_packages_are_missing_stops_before_any_data_is_made(tmp_p
         script.main(["--methods", "act,diffusion", "--work-dir", str(tmp_path / "work"),
                      "--results", str(tmp_path / "kitchen.json")])
     assert not (tmp_path / "work").exists() and not (tmp_path / "kitchen.json").exists()
+
+
+def test_a_field_newer_than_the_training_is_drift_only_where_the_recipe_states_it(tmp_path):
+    """A config field added after a run trained (history_goal, once) takes the old behaviour as its
+    default: the run is not stale unless the recipe sets the field."""
+    real = REPO / "configs" / "policy" / "controller_cpu.json"
+    trained = provenance.lerobot_train_config(real)
+    assert trained is not None and "history_goal" in trained["policy"]
+    del trained["policy"]["history_goal"]
+    out = tmp_path / "run"
+    config = out / provenance.TRAINED_MODEL / "train_config.json"
+    config.parent.mkdir(parents=True)
+    config.write_text(json.dumps(trained))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={real}"], out) == []
+    stated = json.loads(real.read_text())
+    stated["policy"]["history_goal"] = "per_step"
+    recipe = tmp_path / "recipe.json"
+    recipe.write_text(json.dumps(stated))
+    assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == [
+        'policy.history_goal: (absent) -> "per_step"'
+    ]

@@ -144,7 +144,9 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
     included, None defaults too. Not compared: the values the runner sets on the command line
     (data paths, planner path), machine and bookkeeping fields, the None fields LeRobot fills when
     a training starts (`FILLED_BY_LEROBOT`), and fields the training's config does not have (newer
-    than the training)."""
+    than the training) unless the recipe states them: a new config field's default keeps the
+    behaviour from before it (docs/architecture.md, "Config fields"), so only a recipe that sets
+    one asks for something the training did not do."""
     recipe_path = command_option(command, "config_path")
     trained_path = output_dir / TRAINED_MODEL / "train_config.json"
     if recipe_path is None or not trained_path.exists() or not Path(recipe_path).exists():
@@ -160,6 +162,8 @@ def recipe_drift(command: list[str], output_dir: Path) -> list[str]:
             continue
         had = trained.get(name, missing)
         if wanted is None and (had is missing or name in FILLED_BY_LEROBOT):  # newer than the training, or LeRobot's to fill
+            continue
+        if had is missing and name not in stated:  # a field newer than the training, left at its default
             continue
         if had is missing or not same_value(wanted, had):
             drift.append(f"{name}: {'(absent)' if had is missing else json.dumps(had)} -> {json.dumps(wanted)}")
