@@ -9,8 +9,14 @@ same setting measures the start-up).
 
     python benchmarks/bench_eval.py                       # makes a robot prompt for the task first (~1 min)
     python benchmarks/bench_eval.py --prompts PROMPTS/robot --settings 1:sync 2:async --episode-length 200
+    python benchmarks/bench_eval.py --checkpoint RUN/controller/checkpoints/last/pretrained_model \
+        --settings 2:async 4:async 2:async:compile
 
 `--prompts` is a prompt dataset made by `mimicplay-generate prompts` (its `robot/` or `human/` folder).
+`--checkpoint` evaluates a trained controller (e.g. the study's) instead of the one-step ones, with
+the prompt dataset its config names unless `--prompts` is given. A setting is
+BATCH:sync|async[:ACCELERATION], the last part passed as `--policy.inference_acceleration`
+(default: the checkpoint's own, "auto").
 """
 
 from __future__ import annotations
@@ -61,47 +67,70 @@ def _checkpoints(work: Path, prompts: Path) -> Path:
     return work / "controller" / "checkpoints" / "last" / "pretrained_model"
 
 
-def _eval(checkpoint: Path, work: Path, task: str, episodes: int, length: int, batch: int, use_async: bool) -> float:
+def _eval(
+    checkpoint: Path, work: Path, task: str, episodes: int, length: int, batch: int, use_async: bool,
+    extra: list[str],
+) -> float:
     out = work / f"eval_{batch}_{use_async}_{episodes}_{length}_{time.monotonic_ns()}"
     return _run([
         _script("lerobot-eval"), f"--policy.path={checkpoint}", "--env.type=mimicplay_kitchen", f"--env.task={task}",
         f"--env.episode_length={length}", "--env.observation_height=84", "--env.observation_width=84",
         f"--eval.n_episodes={episodes}", f"--eval.batch_size={batch}", f"--eval.use_async_envs={str(use_async).lower()}",
-        "--policy.device=cpu", f"--output_dir={out}", "--seed=100000",
+        "--policy.device=cpu", f"--output_dir={out}", "--seed=100000", *extra,
     ], work)
+
+
+def parse_setting(setting: str) -> tuple[int, bool, str | None]:
+    """'BATCH:sync|async[:ACCELERATION]' -> (batch, use_async, acceleration or None)."""
+    parts = setting.split(":")
+    if len(parts) not in (2, 3) or not parts[0].isdigit() or int(parts[0]) < 1 or parts[1] not in ("sync", "async"):
+        raise SystemExit(f"setting '{setting}' is not BATCH:sync|async[:ACCELERATION], e.g. 2:async or 2:async:compile")
+    return int(parts[0]), parts[1] == "async", parts[2] if len(parts) == 3 else None
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--prompts", type=Path, help="prompt dataset (PROMPTS/robot); default: one made for --task")
+    parser.add_argument("--checkpoint", type=Path, help="a trained mimicplay controller's pretrained_model folder")
     parser.add_argument("--task", default="task_1")
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--episode-length", type=int, default=200)
     parser.add_argument("--settings", nargs="+", default=["1:sync", "2:sync", "2:async"],
-                        help="BATCH:sync|async pairs to compare")
+                        help="BATCH:sync|async[:ACCELERATION] settings to compare")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.prompts is not None and not (args.prompts / "meta" / "info.json").is_file():
         raise SystemExit(f"--prompts {args.prompts} is not a LeRobotDataset: make one with `mimicplay-generate prompts`.")
+    if args.checkpoint is not None and not (args.checkpoint / "config.json").is_file():
+        raise SystemExit(f"--checkpoint {args.checkpoint} has no config.json: pass a checkpoint's pretrained_model folder.")
+    settings = [(setting, *parse_setting(setting)) for setting in args.settings]
+    for setting, batch, _, _ in settings:
+        if args.episodes % batch:
+            raise SystemExit(f"--episodes {args.episodes} is not a multiple of setting {setting}'s batch {batch}.")
     work = Path(tempfile.mkdtemp(prefix="bench_eval_"))
     try:
         prompts = args.prompts
-        if prompts is None:
+        if args.checkpoint is not None:
+            checkpoint = args.checkpoint.resolve()
+            prompt_override = [] if prompts is None else [f"--policy.prompt_dataset_root={prompts.resolve()}"]
+        elif prompts is None:
             _run([_script("mimicplay-generate"), "prompts", "--root", str(work / "prompts"), "--tasks", args.task,
                   "--sources", "robot", "--image-size", "84"], work)
             prompts = work / "prompts" / "robot"
-        checkpoint = _checkpoints(work, prompts.resolve())
+        if args.checkpoint is None:
+            checkpoint, prompt_override = _checkpoints(work, prompts.resolve()), []
         results = {"load_average_at_start": list(os.getloadavg()), "episodes": args.episodes,
-                   "episode_length": args.episode_length, "task": args.task, "settings": {}}
-        for setting in args.settings:
-            batch, mode = setting.split(":")
-            batch, use_async = int(batch), mode == "async"
-            startup = _eval(checkpoint, work, args.task, batch, 2, batch, use_async)  # one 2-step round
-            total = _eval(checkpoint, work, args.task, args.episodes, args.episode_length, batch, use_async)
+                   "episode_length": args.episode_length, "task": args.task, "settings": {},
+                   "checkpoint": str(checkpoint) if args.checkpoint is not None else "one-step paper-size"}
+        for setting, batch, use_async, acceleration in settings:
+            extra = prompt_override + ([] if acceleration is None else [f"--policy.inference_acceleration={acceleration}"])
+            startup = _eval(checkpoint, work, args.task, batch, 2, batch, use_async, extra)  # one 2-step round
+            total = _eval(checkpoint, work, args.task, args.episodes, args.episode_length, batch, use_async, extra)
             steps = args.episodes * args.episode_length
             rate = steps / max(total - startup, 1e-9)
             results["settings"][setting] = {"wall_s": total, "startup_s": startup, "env_steps_per_s": rate}
-            print(f"batch {batch} {mode:5s}: {total:6.1f} s for {steps} env-steps (start-up {startup:.1f} s) "
+            mode = ("async" if use_async else "sync") + ("" if acceleration is None else f" {acceleration}")
+            print(f"batch {batch} {mode:13s}: {total:6.1f} s for {steps} env-steps (start-up {startup:.1f} s) "
                   f"-> {rate:5.1f} env-steps/s, {1000 / rate:5.1f} ms per env-step", flush=True)
         results["load_average_at_end"] = list(os.getloadavg())
         print(f"load average at start {results['load_average_at_start']}, at end {results['load_average_at_end']}")
