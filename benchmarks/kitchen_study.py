@@ -17,7 +17,9 @@ its cell that came after it, to WORK_DIR/stale/TIME/ (nothing is deleted) and re
 
 `--stop-after MINUTES` ends the run cleanly within a time budget (a session, a batch job's wall
 time): the step running then is interrupted, its last checkpoint kept, and the runner exits with
-code 3. The same command later resumes it. A cell can so be spread over several shorter runs.
+code 3. The same command later resumes it. A cell can so be spread over several shorter runs. An
+evaluation task, which starts again from scratch when stopped, is not begun when the budget left
+is shorter than the longest of its cell's finished tasks on this machine took.
 Ctrl-C (or `kill -INT` to the runner's process group) stops it the same way, with exit code 130.
 """
 
@@ -91,6 +93,25 @@ def wait_then_kill(process: subprocess.Popen) -> None:
         process.wait()
 
 
+def expected_evaluation_s(step: study.Step, machine: dict | None) -> float | None:
+    """How long evaluation `step` should take: the longest `wall_s` among the finished evaluation
+    tasks beside it (eval/METHOD/seed_S/*), run on a machine with the same description; None for
+    other steps or where none is finished. Failing episodes run to the step limit, so the longest
+    task is the cautious estimate."""
+    if step.episode_log is None or step.output_dir is None or not step.output_dir.parent.is_dir():
+        return None
+    here = (machine or {}).get("machine")
+    times = []
+    for marker in step.output_dir.parent.glob(f"*/{step.marker.name}"):
+        try:
+            record = json.loads(marker.read_text())
+        except (OSError, ValueError):
+            continue
+        if isinstance(record.get("wall_s"), (int, float)) and here is not None and record.get("machine") == here:
+            times.append(float(record["wall_s"]))
+    return max(times) if times else None
+
+
 def resume_config(step: study.Step) -> Path | None:
     """The train_config.json of a training step's last checkpoint, which `lerobot-train --resume`
     continues from; None where there is none."""
@@ -107,8 +128,16 @@ def run(
     if step.marker.exists():
         return
     where = f"step '{step.name}' ({step.output_dir or step.marker.parent})"
-    if deadline is not None and time.monotonic() >= deadline and not dry_run:
-        raise DeadlineReached(f"before {where}")
+    if deadline is not None and not dry_run:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            raise DeadlineReached(f"before {where}")
+        expected = expected_evaluation_s(step, machine)
+        if expected is not None and expected > left:
+            raise DeadlineReached(
+                f"before {where}: a stopped evaluation task starts again from scratch, and this cell's finished "
+                f"tasks took up to {expected / 60:.0f} min on this machine, with {left / 60:.0f} min left"
+            )
     command = step.command
     resumed = False
     if step.output_dir is not None and step.output_dir.exists():

@@ -801,3 +801,34 @@ def test_a_field_newer_than_the_training_is_drift_only_where_the_recipe_states_i
     assert provenance.recipe_drift(["lerobot-train", f"--config_path={recipe}"], out) == [
         'policy.history_goal: (absent) -> "per_step"'
     ]
+
+
+def test_an_evaluation_task_that_cannot_finish_in_the_budget_left_is_not_begun(tmp_path, monkeypatch):
+    """--stop-after: a stopped evaluation task is thrown away, so one is not started when its cell's
+    finished tasks on this machine took longer than the time left; other machines' times do not count."""
+    import time
+
+    runner = load_runner()
+    started = []
+    monkeypatch.setattr(runner, "execute", lambda command, log, deadline=None: started.append(command) or 0)
+    cell = tmp_path / "eval" / "mimicplay" / "seed_1"
+    here, there = {"machine": "x86_64 AMD EPYC, 2 cores"}, {"machine": "x86_64 Intel Xeon, 2 cores"}
+    (cell / "task_1").mkdir(parents=True)
+    (cell / "task_1" / "STUDY_DONE").write_text(provenance.marker_record("c", wall_s=1800.0, machine=here))
+    (cell / "task_2").mkdir()
+    (cell / "task_2" / "STUDY_DONE").write_text(provenance.marker_record("c", wall_s=5000.0, machine=there))
+
+    def evaluation(task: str) -> study.Step:
+        out = cell / task
+        return study.Step(f"eval {task}", ["lerobot-eval"], out / "STUDY_DONE", out, episode_log=out / "episodes")
+
+    assert runner.expected_evaluation_s(evaluation("task_3"), here) == 1800.0
+    assert runner.expected_evaluation_s(evaluation("task_3"), {"machine": "another"}) is None
+    with pytest.raises(runner.DeadlineReached, match=r"before step 'eval task_3' .*took up to 30 min on this machine, with 20 min left"):
+        runner.run(evaluation("task_3"), tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 1200.0, machine=here)
+    assert started == [] and not (cell / "task_3").exists()
+    runner.run(evaluation("task_3"), tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2400.0, machine=here)
+    assert started == [["lerobot-eval"]] and (cell / "task_3" / "STUDY_DONE").exists()
+    # a training is resumable: it starts whatever the estimate, and keeps its checkpoint when stopped
+    training = study.Step("controller", ["lerobot-train"], tmp_path / "runs" / "STUDY_DONE", tmp_path / "runs", resumable=True)
+    assert runner.expected_evaluation_s(training, here) is None
