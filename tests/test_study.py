@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import subprocess
 import sys
@@ -414,6 +415,18 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     (robot_step,) = study.data_steps(pushed, None, {"robot_demos"})
     assert robot_step.command[-2:] == ["--recovery-pushes-hz", "0.5"]
     assert str(tmp_path / "data" / "robot_demo_shards_pushes0.5") in robot_step.command
+    # The same data and runs copied to another work dir (`cp -a`, for an experiment): not stale;
+    # the data of another folder with other content is (the pushed demos above).
+    copy = tmp_path / "copy"
+    for name in ("data", "runs", "eval"):
+        shutil.copytree(tmp_path / name, copy / name, symlinks=True)
+    copied = study.StudySettings(work_dir=copy, configs_dir=REPO / "configs" / "policy")
+    copied_steps = study.cell_steps(copied, study.METHODS["mimicplay"], seed=0)
+    assert str(copy / "data" / "robot_demos") in " ".join(copied_steps[0].command)
+    assert runner.first_stale_step(copied_steps) == (None, [])
+    fake_dataset(copied.data("human_play"), 7, {})  # the copy's human play remade otherwise
+    index, reasons = runner.first_stale_step(copied_steps)
+    assert index == 0 and f"{copied.data('human_play')}: not read then -> " in " ".join(reasons)
     # Markers from before fingerprints: nothing to compare, not stale.
     for step in steps:
         step.marker.write_text(json.dumps({"git_commit": "abc123", "finished": "unknown"}))

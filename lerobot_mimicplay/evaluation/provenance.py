@@ -227,11 +227,15 @@ def dataset_drift(command: list[str], marker: Path) -> list[str]:
     """How the datasets of a finished step differ from those its command names now, as
     'folder: then -> now': a dataset generated anew in the same folder, or another folder (e.g. demos
     with recovery pushes instead of without). Empty for markers written before they held
-    fingerprints (nothing to go on)."""
+    fingerprints (nothing to go on), and for the same datasets in the same roles under other
+    folders (a work dir copied with `cp -a` for an experiment): both are listed in
+    `DATASET_OPTIONS` order, so equal fingerprint lists mean equal data per option."""
     recorded = read_marker(marker).get("datasets")
     if not recorded:
         return []
     now = command_datasets(command, missing="missing")
+    if list(recorded.values()) == list(now.values()):
+        return []
     return [
         f"{root}: {recorded.get(root, 'not read then')} -> {now.get(root, 'not read now')}"
         for root in sorted(set(recorded) | set(now))
