@@ -113,11 +113,11 @@ def main() -> None:
         if args.checkpoint is not None:
             checkpoint = args.checkpoint.resolve()
             prompt_override = [] if prompts is None else [f"--policy.prompt_dataset_root={prompts.resolve()}"]
-        elif prompts is None:
-            _run([_script("mimicplay-generate"), "prompts", "--root", str(work / "prompts"), "--tasks", args.task,
-                  "--sources", "robot", "--image-size", "84"], work)
-            prompts = work / "prompts" / "robot"
-        if args.checkpoint is None:
+        else:
+            if prompts is None:
+                _run([_script("mimicplay-generate"), "prompts", "--root", str(work / "prompts"), "--tasks", args.task,
+                      "--sources", "robot", "--image-size", "84"], work)
+                prompts = work / "prompts" / "robot"
             checkpoint, prompt_override = _checkpoints(work, prompts.resolve()), []
         results = {"load_average_at_start": list(os.getloadavg()), "episodes": args.episodes,
                    "episode_length": args.episode_length, "task": args.task, "settings": {},
