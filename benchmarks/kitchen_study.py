@@ -103,10 +103,7 @@ def expected_evaluation_s(step: study.Step, machine: dict | None) -> float | Non
     here = (machine or {}).get("machine")
     times = []
     for marker in step.output_dir.parent.glob(f"*/{step.marker.name}"):
-        try:
-            record = json.loads(marker.read_text())
-        except (OSError, ValueError):
-            continue
+        record = provenance.read_marker(marker)
         if isinstance(record.get("wall_s"), (int, float)) and here is not None and record.get("machine") == here:
             times.append(float(record["wall_s"]))
     return max(times) if times else None
