@@ -98,13 +98,13 @@ def expected_evaluation_s(step: study.Step, machine: dict | None) -> float | Non
     tasks beside it (eval/METHOD/seed_S/*), run on a machine with the same description; None for
     other steps or where none is finished. Failing episodes run to the step limit, so the longest
     task is the cautious estimate."""
-    if step.episode_log is None or step.output_dir is None or not step.output_dir.parent.is_dir():
-        return None
     here = (machine or {}).get("machine")
+    if here is None or step.episode_log is None or step.output_dir is None or not step.output_dir.parent.is_dir():
+        return None
     times = []
     for marker in step.output_dir.parent.glob(f"*/{step.marker.name}"):
         record = provenance.read_marker(marker)
-        if isinstance(record.get("wall_s"), (int, float)) and here is not None and record.get("machine") == here:
+        if isinstance(record.get("wall_s"), (int, float)) and record.get("machine") == here:
             times.append(float(record["wall_s"]))
     return max(times) if times else None
 
