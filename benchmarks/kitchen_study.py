@@ -39,6 +39,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from lerobot_mimicplay.datagen import versions
 from lerobot_mimicplay.evaluation import provenance, study
 from lerobot_mimicplay.evaluation.machine import machine_description, resnet18_images_per_s
 from lerobot_mimicplay.evaluation.results import RUN_KEY, StudyResults, git_commit, readme_block, sync_readme
@@ -222,6 +223,32 @@ def set_aside(steps: list[study.Step], work_dir: Path, log_dir: Path | None = No
         for source, destination in moves:
             destination.parent.mkdir(parents=True, exist_ok=True)
             shutil.move(str(source), str(destination))
+    return target
+
+
+def outdated_data(steps: list[study.Step]) -> dict[Path, list[str]]:
+    """{dataset folder: why} for the finished data steps an older generator made (datagen/versions.py):
+    their data is not what the same command makes today, so nothing should be trained on them."""
+    found = {}
+    for step in steps:
+        if step.marker.exists() and (problems := versions.outdated_datasets(step.marker.parent)):
+            found[step.marker.parent] = problems
+    return found
+
+
+def set_aside_outdated_data(outdated: dict[Path, list[str]], settings: study.StudySettings) -> Path:
+    """Move outdated datasets to WORK_DIR/stale/TIME/data/, with the robot-demo shard cache when robot
+    demos are among them (its episodes are of the same generator), so their steps run again."""
+    work_dir = settings.work_dir
+    target = work_dir / "stale" / time.strftime("%Y%m%d-%H%M%S")
+    folders = list(outdated)
+    shards = settings.data("robot_demo_shards")
+    if shards.exists() and any("robot_demos generator" in why for problems in outdated.values() for why in problems):
+        folders.append(shards)
+    for folder in folders:
+        destination = target / folder.relative_to(work_dir)
+        destination.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(folder), str(destination))
     return target
 
 
@@ -412,6 +439,16 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
     machine = {"machine": machine_description()}
     if not args.dry_run and (speed := resnet18_images_per_s(args.speed_probe_s)) is not None:
         machine["resnet18_img_s"] = speed
+    if outdated := outdated_data(study.data_steps(settings, 0, needed)):
+        listed = "\n  - ".join(why for problems in outdated.values() for why in problems)
+        if not args.retrain_stale:
+            sys.exit(f"Datasets made by an older generator (lerobot_mimicplay/datagen/versions.py says what changed):\n"
+                     f"  - {listed}\nRerun with --retrain-stale to move them to {settings.work_dir / 'stale'} "
+                     "(nothing is deleted) and generate them again (the cells trained on them follow), "
+                     "or use a new --work-dir.")
+        if not args.dry_run:
+            moved = set_aside_outdated_data(outdated, settings)
+            print(f"Moved datasets of an older generator to {moved}:\n  - {listed}", file=sys.stderr)
     for step in tqdm(study.data_steps(settings, None, needed), desc="datasets", disable=args.dry_run):
         run(step, log_dir, args.dry_run, commit, deadline, machine)
     extra = 0
@@ -435,6 +472,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
         "demos_per_task": args.demos_per_task, "fair_extra_demos_per_task": extra,
         "human_play_minutes": args.human_play_minutes, "eval_episodes_per_task_per_seed": args.eval_episodes,
         "recovery_pushes_hz": args.recovery_pushes_hz, "stage2_recipe": args.stage2_recipe,
+        "generator_versions": versions.CURRENT_VERSIONS,  # robot data 2: the arm controller's position-first IK
     }
     readme = REPO / "README.md" if args.results.resolve() == RESULTS.resolve() else None
 

@@ -187,6 +187,52 @@ def test_rotation_action_turns_the_tool_about_the_world_axis(state_env):
     assert 0.7 * 10 * 0.5 * ControlLimits().max_rotation_rad < angle < 1.05 * 10 * 0.5 * ControlLimits().max_rotation_rad
 
 
+# Wrist joints 5 and 6 at their upper limits, the microwave open, the gripper just let go of its
+# handle: where the study's controllers stood still for a thousand steps (docs/architecture.md,
+# "Arm controller"). Moving up and back needs more of those two joints to keep the tool's
+# orientation, so only a controller that lets orientation give way can follow the command.
+WRIST_AT_LIMITS_QPOS = (2.62, 0.77, -1.18, -1.99, 2.9, 2.11, 1.6)
+UP_AND_BACK = np.array([-0.2, -0.2, 0.2, 0.0, 0.0, 0.0, 1.0])
+
+
+def test_arm_with_wrist_joints_at_their_limits_still_moves_as_commanded(state_env):
+    env = state_env
+    env.reset(seed=0)
+    model, data, ik = env.model, env.data, env.controller
+    data.qpos[ik.qpos_idx] = WRIST_AT_LIMITS_QPOS
+    data.qpos[model.jnt_qposadr[model.joint("microwave").id]] = -0.89
+    data.qvel[:] = 0.0
+    mujoco.mj_forward(model, data)
+    ik.reset(data)
+    assert {5, 6} <= {i + 1 for i in np.flatnonzero(ik.joint_high - data.qpos[ik.qpos_idx] < 0.05)}
+    start = env.tcp_pose()[0]
+    steps = 30
+    for _ in range(steps):
+        env.step(UP_AND_BACK)
+    moved = env.tcp_pose()[0] - start
+    direction = UP_AND_BACK[:3] / np.linalg.norm(UP_AND_BACK[:3])
+    commanded = steps * ControlLimits().max_translation_m * np.linalg.norm(UP_AND_BACK[:3])
+    # The joint 6-d solve moved 1.1 cm of the commanded 20.8 here; position first moves ~21 cm.
+    assert moved @ direction > 0.7 * commanded
+    assert moved @ direction > 0.95 * np.linalg.norm(moved)
+
+
+def test_free_arm_steps_are_the_plain_damped_least_squares_solution(state_env):
+    """Position first is only for locked joints: away from the limits the step is the joint 6-d
+    solve, so what an action does there is unchanged."""
+    ik = state_env.controller
+    rng = np.random.default_rng(0)
+    eye6 = np.eye(6)
+    for _ in range(20):
+        q = rng.uniform(ik.joint_low + 0.5, ik.joint_high - 0.5)
+        jac = rng.normal(size=(6, 7)) * 0.3
+        error = np.concatenate([rng.normal(size=3) * 0.01, rng.normal(size=3) * 0.02])
+        plain = jac.T @ np.linalg.solve(jac @ jac.T + ik.damping * eye6, error)
+        pinv = jac.T @ np.linalg.solve(jac @ jac.T + ik.damping * eye6, eye6)
+        plain += (np.eye(7) - pinv @ jac) @ (ik.nullspace_gain * (ik.rest_posture - q))
+        np.testing.assert_allclose(ik._limited_step(jac, error, q, eye6), plain, rtol=0, atol=1e-12)
+
+
 def test_gripper_command_closes_and_opens(state_env):
     state_env.reset(seed=0)
     close = np.zeros(7)

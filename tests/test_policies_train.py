@@ -194,6 +194,10 @@ def test_recipes_parse_as_lerobot_train_configs():
         assert (cpu.scheduler_milestones, cpu.wrist_grad_frames, cpu.context_length) == ([0.9], 2, 10), stem
     # GC-BC's cpu recipe trains its view encoders through the same last 2 frames; the paper's, all.
     assert (parsed["gcbc_cpu"].policy.conditioning_grad_frames, parsed["gcbc_paper"].policy.conditioning_grad_frames) == (2, None)
+    # The study's stage-2 cpu recipe (third version): twice the steps, the wrist encoder frozen after
+    # 1000; the second version stays for --stage2-recipe comparisons (docs/benchmark.md, "Recipes").
+    assert (parsed["controller_cpu"].steps, parsed["controller_cpu"].policy.wrist_encoder_train_steps) == (6000, 1000)
+    assert (parsed["controller_cpu_v2"].steps, parsed["controller_cpu_v2"].policy.wrist_encoder_train_steps) == (3000, None)
 
 
 def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):

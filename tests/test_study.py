@@ -214,15 +214,15 @@ def test_dry_run_prints_the_commands(tmp_path, published_elsewhere):
 
 def test_an_experiments_stage2_recipe_replaces_the_controllers_and_needs_its_own_results(tmp_path):
     command = [sys.executable, str(REPO / "benchmarks" / "kitchen_study.py"), "--methods", "mimicplay_0_human,gcbc_trans",
-               "--work-dir", str(tmp_path / "work"), "--stage2-recipe", "controller_cpu_frozen_wrist", "--dry-run"]
+               "--work-dir", str(tmp_path / "work"), "--stage2-recipe", "controller_cpu_v2", "--dry-run"]
     refused = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert refused.returncode != 0 and "pass --results PATH" in refused.stderr
-    result = subprocess.run([*command, "--results", str(tmp_path / "kitchen_frozen.json")], capture_output=True,
+    result = subprocess.run([*command, "--results", str(tmp_path / "kitchen_v2.json")], capture_output=True,
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     trainings = [line for line in result.stdout.splitlines() if "lerobot-train" in line]
     controllers = [line for line in trainings if line.split("--output_dir=")[1].split()[0].endswith("/controller")]
-    assert any("controller_cpu_frozen_wrist.json" in line and "mimicplay_0_human" in line for line in controllers)
+    assert any("controller_cpu_v2.json" in line and "mimicplay_0_human" in line for line in controllers)
     assert any("gcbc_cpu.json" in line and "gcbc_trans" in line for line in controllers)  # GC-BC keeps its recipe
     assert not any("configs/policy/controller_cpu.json" in line for line in trainings)
     missing = subprocess.run([*command[:-3], "--stage2-recipe", "no_such_recipe", "--results", str(tmp_path / "k.json"),
@@ -845,3 +845,53 @@ def test_an_evaluation_task_that_cannot_finish_in_the_budget_left_is_not_begun(t
     # a training is resumable: it starts whatever the estimate, and keeps its checkpoint when stopped
     training = study.Step("controller", ["lerobot-train"], tmp_path / "runs" / "STUDY_DONE", tmp_path / "runs", resumable=True)
     assert runner.expected_evaluation_s(training, here) is None
+
+
+def generated_dataset(root: Path, kind: str, version: int) -> None:
+    """A finished dataset of `kind` whose meta/mimicplay.json records generator `version`."""
+    (root / "meta").mkdir(parents=True, exist_ok=True)
+    (root / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 20, "total_episodes": 2}))
+    (root / "meta" / "mimicplay.json").write_text(json.dumps({"kind": kind, "settings": {"generator_version": version}}))
+
+
+def test_datasets_of_an_older_generator_stop_the_runner_or_are_made_again(tmp_path, monkeypatch, capsys):
+    """Robot demos made before the arm controller changed are not what the same command makes today:
+    the runner names them, and with --retrain-stale sets them (and the shard cache) aside and
+    generates them again, keeping what is still current."""
+    from lerobot_mimicplay.datagen import versions
+
+    runner = load_runner()
+    settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
+    generated_dataset(settings.data("robot_demos"), "robot_demos", versions.ROBOT_DEMOS_VERSION - 1)
+    generated_dataset(settings.data("human_play"), "human_play", versions.HUMAN_PLAY_VERSION)
+    for source in ("robot", "human"):
+        generated_dataset(settings.data("prompts") / source, "prompts", versions.PROMPTS_VERSION - 1)
+    for name in ("robot_demos", "human_play", "prompts"):
+        (settings.data(name) / "STUDY_DONE").write_text("ok\n")
+    (settings.data("robot_demo_shards") / "task_1-0000").mkdir(parents=True)
+    assert versions.outdated_datasets(settings.data("human_play")) == []
+    arguments = ["--methods", "mimicplay", "--seeds", "0", "--work-dir", str(tmp_path), "--results", str(tmp_path / "k.json"),
+                 "--speed-probe-s", "0"]
+    with pytest.raises(SystemExit, match="(?s)older generator.*robot_demos: robot_demos generator version 1, current 2"
+                                         ".*prompts/human: prompts generator version 1.*--retrain-stale"):
+        runner.main(arguments)
+    assert (settings.data("robot_demos") / "STUDY_DONE").exists()  # nothing moved without the flag
+
+    generated = []
+
+    def fake_run(step, log_dir, dry_run, commit="unknown", deadline=None, machine=None):
+        if step.marker.exists():
+            return
+        generated.append(step.name)
+        raise runner.DeadlineReached("stop after the data steps")
+
+    monkeypatch.setattr(runner, "run", fake_run)
+    with pytest.raises(SystemExit):
+        runner.main([*arguments, "--retrain-stale", "--stop-after", "60"])
+    assert generated == ["robot demos"]  # the first data step to make again; the runner stopped there
+    (stale,) = (tmp_path / "stale").iterdir()
+    assert (stale / "data" / "robot_demos" / "STUDY_DONE").exists()
+    assert (stale / "data" / "prompts" / "robot" / "meta" / "mimicplay.json").exists()
+    assert (stale / "data" / "robot_demo_shards" / "task_1-0000").is_dir()  # shards of the old generator too
+    assert (settings.data("human_play") / "STUDY_DONE").exists()  # current: kept in place
+    assert "Moved datasets of an older generator" in capsys.readouterr().err

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 from policy_data import (  # noqa: F401  (fixtures)
@@ -16,6 +17,7 @@ from policy_data import (  # noqa: F401  (fixtures)
     tiny_controller_policy,
 )
 
+from lerobot_mimicplay.envs.controller import ControlLimits
 from lerobot_mimicplay.evaluation.trace import (
     gripper_open_probability,
     joints_at_limit,
@@ -110,5 +112,17 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
         assert row["goal_frame"] >= row["prompt_progress"]
         assert set(row["objects"]) >= {"microwave", "top_knob", "kettle_pos"} and len(row["objects"]["kettle_pos"]) == 3
         assert all(1 <= joint <= 7 for joint in row["joints_at_limit"])
+        assert len(row["arm_qpos"]) == 7 and len(row["env_action"]) == 7
+        assert 0 <= row["target_lead_m"] <= ControlLimits().max_lead_m + 1e-4
+        assert 0 <= row["target_lead_rad"] <= ControlLimits().max_lead_rad + 1e-4
+    # The env's actions replayed on the same seed redo the episode without the policy.
+    from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
+
+    env = MimicPlayKitchenEnv("task_2", obs_type="agent_pos")
+    env.reset(seed=100000)
+    for row, after in zip(trace["steps"], trace["steps"][1:]):
+        env.step(np.array(row["env_action"]))
+        np.testing.assert_allclose(env.robot_state()[:3], after["effector"], atol=2e-4)
+    env.close()
     with pytest.raises(SystemExit, match="No checkpoint at"):
         script.main(["--policy", str(tmp_path / "missing"), "--prompts", str(prompts_root), "--out", str(out)])

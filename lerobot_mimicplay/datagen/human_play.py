@@ -24,9 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_mimicplay.datagen.versions import HUMAN_PLAY_VERSION
 from lerobot_mimicplay.constants import CAMERA_LEFT, CAMERA_RIGHT
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = HUMAN_PLAY_VERSION  # datagen/versions.py says when and why it changed
 
 
 @dataclass(frozen=True)

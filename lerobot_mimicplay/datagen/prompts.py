@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_mimicplay.datagen.versions import PROMPTS_VERSION
 from lerobot_mimicplay.constants import (
     CAMERA_LEFT,
     CAMERA_RIGHT,
@@ -48,7 +49,7 @@ from lerobot_mimicplay.constants import (
 
 PROMPT_SOURCES = ("robot", "human")
 PROMPT_SEED_BASE = 1_000_000  # prompt scenes come from seeds at and above this (docs/architecture.md)
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = PROMPTS_VERSION  # datagen/versions.py says when and why it changed
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from lerobot_mimicplay.datagen.versions import ROBOT_DEMOS_VERSION
 from lerobot_mimicplay.constants import (
     CAMERA_LEFT,
     CAMERA_RIGHT,
@@ -55,7 +56,7 @@ from lerobot_mimicplay.datagen.dataset_io import (
 )
 from lerobot_mimicplay.envs.tasks import TASKS, TRAINED_TASKS, parse_task_list, task_index
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = ROBOT_DEMOS_VERSION  # datagen/versions.py says when and why it changed
 ROBOT_TYPE = "franka"
 STAGING_SUFFIX = ".partial"
 RECORD_FILE = "record.json"

@@ -6,7 +6,8 @@ kept within `max_lead_m` / `max_lead_rad` of the measured TCP pose, so pushing a
 cannot wind it up (the arm presses with a bounded force and the hidden target/pose gap stays small).
 Each step, damped-least-squares differential IK (`mj_jacSite`) turns the target into joint targets for
 the arm's position servos; a null-space term pulls the arm toward a comfortable posture so long
-episodes do not drift into joint limits.
+episodes do not drift into joint limits. A joint that would cross its limit is locked there and the
+rest re-solve the step position first, so an arm at its limits still moves where it is told.
 """
 
 from __future__ import annotations
@@ -161,22 +162,19 @@ class DifferentialIKController:
         """Damped least-squares step that respects joint limits.
 
         A joint whose step would cross its limit is locked at the limit and the step is re-solved with
-        the others, so the remaining joints make up for it (plain clipping would stall the TCP).
+        the others, so the remaining joints make up for it (plain clipping would stall the TCP). With a
+        joint locked the re-solve puts position first (`_position_first_step`).
         """
         free = np.ones(len(q), dtype=bool)
         step = np.zeros(len(q))
         for _ in range(3):
             locked_motion = np.where(free, 0.0, step)
-            j_free = jac[:, free]
             residual = error - jac @ locked_motion
-            jjt = j_free @ j_free.T + self.damping * eye6
-            dq_free = j_free.T @ np.linalg.solve(jjt, residual)
-            if self.rest_posture is not None:
-                pinv = j_free.T @ np.linalg.solve(jjt, eye6)
-                nullspace = np.eye(free.sum()) - pinv @ j_free
-                dq_free += nullspace @ (self.nullspace_gain * (self.rest_posture - q)[free])
+            solve = self._joint_step if free.all() else self._position_first_step
             step = locked_motion.copy()
-            step[free] = dq_free
+            step[free] = solve(jac[:, free], residual, eye6)
+            if self.rest_posture is not None:
+                step[free] += self._posture_step(jac[:, free], (self.rest_posture - q)[free], eye6)
             new_q = q + step
             crossing = free & ((new_q < self.joint_low) | (new_q > self.joint_high))
             if not crossing.any():
@@ -186,6 +184,34 @@ class DifferentialIKController:
             if not free.any():
                 break
         return np.clip(q + step, self.joint_low, self.joint_high) - q
+
+    def _joint_step(self, jac: np.ndarray, error: np.ndarray, eye6: np.ndarray) -> np.ndarray:
+        """Damped least squares of the 6-d error, metres and radians weighed alike."""
+        return jac.T @ np.linalg.solve(jac @ jac.T + self.damping * eye6, error)
+
+    def _position_first_step(self, jac: np.ndarray, error: np.ndarray, eye6: np.ndarray) -> np.ndarray:
+        """Position first, orientation with the motion position leaves free (two-level damped least
+        squares), for an arm with joints locked at their limits.
+
+        With fewer than 6 free joints the 6-d error cannot be met, and `_joint_step` would trade
+        metres against radians one for one: an orientation error of a few hundredths of a radian
+        would hold back centimetres of commanded motion, and the arm would stand still at its limits
+        while the policy commands a move. Here the TCP moves as commanded and the tool's orientation
+        gives way until it can be restored (docs/architecture.md, "Arm controller").
+        """
+        damping3 = self.damping * eye6[:3, :3]
+        jac_pos, jac_rot = jac[:3], jac[3:]
+        pos_pinv = jac_pos.T @ np.linalg.solve(jac_pos @ jac_pos.T + damping3, eye6[:3, :3])
+        step = pos_pinv @ error[:3]
+        pos_null = np.eye(jac.shape[1]) - pos_pinv @ jac_pos
+        rot_in_null = jac_rot @ pos_null
+        rot_pinv = rot_in_null.T @ np.linalg.solve(rot_in_null @ rot_in_null.T + damping3, eye6[:3, :3])
+        return step + pos_null @ (rot_pinv @ (error[3:] - jac_rot @ step))
+
+    def _posture_step(self, jac: np.ndarray, to_rest: np.ndarray, eye6: np.ndarray) -> np.ndarray:
+        """A pull toward the rest posture within the motion that leaves the TCP pose unchanged."""
+        pinv = jac.T @ np.linalg.solve(jac @ jac.T + self.damping * eye6, eye6)
+        return (np.eye(jac.shape[1]) - pinv @ jac) @ (self.nullspace_gain * to_rest)
 
 
 def validate_action(action: object) -> np.ndarray:

@@ -57,18 +57,40 @@ def joints_at_limit(env: Any, margin: float = JOINT_LIMIT_MARGIN_RAD) -> list[in
     return [int(i) + 1 for i in np.flatnonzero(near)]
 
 
+def controller_state_row(env: Any) -> dict[str, Any]:
+    """The arm joints (rad) and how far the IK's TCP target leads the measured TCP (m, rad): an arm
+    whose target leads by the most the controller allows (`ControlLimits.max_lead_*`) while it stands
+    still is held, by a limit or a contact, from the motion it is commanded."""
+    from lerobot_mimicplay.envs.controller import rotation_error
+
+    ik = env.controller
+    pos, mat = ik.tcp_pose(env.data)
+    return {
+        "arm_qpos": _rounded(env.data.qpos[ik.qpos_idx]),
+        "target_lead_m": round(float(np.linalg.norm(ik.target_pos - pos)), 4),
+        "target_lead_rad": round(float(np.linalg.norm(rotation_error(ik.target_mat, mat))), 4),
+    }
+
+
 @contextmanager
 def traced_env(objects: list[dict[str, Any]]) -> Iterator[None]:
-    """While active, every `MimicPlayKitchenEnv.step` appends the object state it left, and the arm
-    joints then at a limit, to `objects`. Only meaningful with one env in this process (the trace's
-    own `lerobot-eval` call)."""
+    """While active, every `MimicPlayKitchenEnv.step` appends to `objects` the action it was given
+    (`env_action`, after the policy's post-processing: replayed on the same env seed they redo the
+    episode without the policy), the object state it left, the arm joints at a limit, and the arm
+    joints and the IK target's lead (`controller_state_row`). Only meaningful with one env in this
+    process (the trace's own `lerobot-eval` call)."""
     from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
 
     original_step = MimicPlayKitchenEnv.step
 
     def step(self, action):
         result = original_step(self, action)
-        objects.append({"objects": _object_state_row(self), "joints_at_limit": joints_at_limit(self)})
+        objects.append({
+            "env_action": [float(v) for v in np.asarray(action, dtype=float).reshape(-1)],  # unrounded: replayable
+            "objects": _object_state_row(self),
+            "joints_at_limit": joints_at_limit(self),
+            **controller_state_row(self),
+        })
         return result
 
     MimicPlayKitchenEnv.step = step
@@ -138,15 +160,17 @@ def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 1
     """Markdown: every `every` steps the prompt progress and goal frame, the effector (m), how far it
     moved in the next `moved_over` steps (cm), the gripper command, P(open) and, where the rows carry
     them (`with_objects`), the objects moved since the episode's first step and the arm joints at a
-    limit."""
+    limit, and how far the IK target leads the TCP (cm, rad; where the rows carry it)."""
     if not rows:
         raise ValueError("The trace is empty: did lerobot-eval run a mimicplay policy?")
     effector = np.array([row["effector"] for row in rows])
     has_objects = "objects" in rows[0]
+    has_lead = "target_lead_m" in rows[0]
     lines = [
         f"| step | prompt progress | goal frame | effector xyz (m) | moved in next {moved_over} steps (cm) "
-        "| gripper command | P(open) |" + (" objects moved | arm joints at a limit |" if has_objects else ""),
-        "|---|---|---|---|---|---|---|" + ("---|---|" if has_objects else ""),
+        "| gripper command | P(open) |" + (" objects moved | arm joints at a limit |" if has_objects else "")
+        + (" target lead (cm, rad) |" if has_lead else ""),
+        "|---|---|---|---|---|---|---|" + ("---|---|" if has_objects else "") + ("---|" if has_lead else ""),
     ]
     for row in rows[::every]:
         t = row["step"]
@@ -159,13 +183,15 @@ def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 1
         if has_objects:
             at_limit = ", ".join(map(str, row.get("joints_at_limit", []))) or "-"
             line += f" {moved_objects(rows[0]['objects'], row['objects'])} | {at_limit} |"
+        if has_lead:
+            line += f" {100 * row['target_lead_m']:.1f}, {row['target_lead_rad']:.2f} |"
         lines.append(line)
     return "\n".join(lines) + "\n"
 
 
 def with_objects(rows: list[dict[str, Any]], objects: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Each policy row with what its env step left (row t: after env step t): `objects` and
-    `joints_at_limit` (entries of `traced_env`)."""
+    """Each policy row with what its env step left (row t: after env step t): the entries of
+    `traced_env`."""
     if len(objects) != len(rows):
         raise ValueError(
             f"{len(rows)} policy steps but {len(objects)} env steps: the trace needs one env in this process "
