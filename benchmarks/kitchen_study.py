@@ -243,7 +243,7 @@ def set_aside_outdated_data(outdated: dict[Path, list[str]], settings: study.Stu
     target = work_dir / "stale" / time.strftime("%Y%m%d-%H%M%S")
     folders = list(outdated)
     shards = settings.data("robot_demo_shards")
-    if shards.exists() and any("robot_demos generator" in why for problems in outdated.values() for why in problems):
+    if shards.exists() and any(folder in (settings.data("robot_demos"), settings.data("robot_demos_fair")) for folder in outdated):
         folders.append(shards)
     for folder in folders:
         destination = target / folder.relative_to(work_dir)
