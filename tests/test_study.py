@@ -369,12 +369,20 @@ def test_a_cell_trained_with_an_old_recipe_is_found_and_set_aside_whole(tmp_path
     assert json.loads(kept.read_text()) == old  # moved, not deleted
 
 
-def fake_dataset(root: Path, episodes: int, expert: dict) -> None:
-    """meta/info.json and meta/mimicplay.json of a generated dataset, nothing else."""
+def fake_dataset(root: Path, episodes: int = 2, *, frames: int = 600, fps: int = 20, mimicplay: dict | None = None,
+                 **info) -> None:
+    """meta/info.json (with `info`'s extra fields) and, where given, meta/mimicplay.json of a
+    generated dataset, nothing else: what the runner reads of one."""
     (root / "meta").mkdir(parents=True, exist_ok=True)
-    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes, "total_frames": 40 * episodes,
-                                                         "fps": 20, "features": {"action": {"shape": [7]}}}))
-    (root / "meta" / "mimicplay.json").write_text(json.dumps({"settings": {"expert": expert}, "episodes": [{}] * episodes}))
+    (root / "meta" / "info.json").write_text(json.dumps({"total_episodes": episodes, "total_frames": frames, "fps": fps, **info}))
+    if mimicplay is not None:
+        (root / "meta" / "mimicplay.json").write_text(json.dumps(mimicplay))
+
+
+def expert_dataset(root: Path, episodes: int, expert: dict) -> None:
+    """A generated dataset of 40-frame episodes whose meta/mimicplay.json records its expert settings."""
+    fake_dataset(root, episodes, frames=40 * episodes, features={"action": {"shape": [7]}},
+                 mimicplay={"settings": {"expert": expert}, "episodes": [{}] * episodes})
 
 
 def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
@@ -382,9 +390,9 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     settings = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy")
     steps = study.cell_steps(settings, study.METHODS["mimicplay"], seed=0)
     planner, controller, *evaluations = steps
-    fake_dataset(settings.data("human_play"), 10, {})
-    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
-    fake_dataset(settings.data("prompts") / "robot", 6, {})
+    expert_dataset(settings.data("human_play"), 10, {})
+    expert_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
+    expert_dataset(settings.data("prompts") / "robot", 6, {})
     recipes = {name: json.loads((settings.configs_dir / f"{name}.json").read_text()) for name in ("planner_cpu", "controller_cpu")}
     for step, recipe in ((planner, recipes["planner_cpu"]), (controller, recipes["controller_cpu"])):
         config = study.trained_model(step.output_dir) / "train_config.json"
@@ -397,10 +405,10 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     recorded = provenance.read_marker(planner.marker)["datasets"]
     assert set(recorded) == {str(settings.data("human_play")), str(settings.data("robot_demos"))}  # KL reads the demos
     assert runner.first_stale_step(steps) == (None, [])
-    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})  # rewritten, same content
+    expert_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})  # rewritten, same content
     assert runner.first_stale_step(steps) == (None, [])
 
-    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.5})  # remade with recovery pushes
+    expert_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.5})  # remade with recovery pushes
     index, reasons = runner.first_stale_step(steps)
     assert index == 0 and "other data" in reasons[0]  # the planner's KL term read them too
     assert reasons[1].startswith(f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> ")
@@ -408,7 +416,7 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     pushed = study.StudySettings(work_dir=tmp_path, configs_dir=REPO / "configs" / "policy", recovery_pushes_hz=0.5)
     assert pushed.data("robot_demos") == tmp_path / "data" / "robot_demos_pushes0.5"
     assert pushed.data("human_play") == settings.data("human_play")
-    fake_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
+    expert_dataset(settings.data("robot_demos"), 60, {"perturbation_rate_hz": 0.0})
     index, reasons = runner.first_stale_step(study.cell_steps(pushed, study.METHODS["mimicplay"], seed=0))
     assert index == 0 and f"{pushed.data('robot_demos')}: not read then -> missing" in reasons
     assert f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> not read now" in reasons
@@ -424,7 +432,7 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     copied_steps = study.cell_steps(copied, study.METHODS["mimicplay"], seed=0)
     assert str(copy / "data" / "robot_demos") in " ".join(copied_steps[0].command)
     assert runner.first_stale_step(copied_steps) == (None, [])
-    fake_dataset(copied.data("human_play"), 7, {})  # the copy's human play remade otherwise
+    expert_dataset(copied.data("human_play"), 7, {})  # the copy's human play remade otherwise
     index, reasons = runner.first_stale_step(copied_steps)
     assert index == 0 and f"{copied.data('human_play')}: not read then -> " in " ".join(reasons)
     # Markers from before fingerprints: nothing to compare, not stale.
@@ -584,8 +592,7 @@ def test_a_training_whose_checkpoints_were_deleted_still_gets_a_provenance_line(
 
 def fake_datasets(settings: study.StudySettings) -> None:
     for name in ("robot_demos", "human_play", "prompts"):  # finished datasets: nothing to generate
-        (settings.data(name) / "meta").mkdir(parents=True)
-        (settings.data(name) / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 30, "total_episodes": 2}))
+        fake_dataset(settings.data(name), fps=30)
         (settings.data(name) / "STUDY_DONE").write_text("ok\n")
 
 
@@ -848,10 +855,8 @@ def test_an_evaluation_task_that_cannot_finish_in_the_budget_left_is_not_begun(t
 
 
 def generated_dataset(root: Path, kind: str, version: int) -> None:
-    """A finished dataset of `kind` whose meta/mimicplay.json records generator `version`."""
-    (root / "meta").mkdir(parents=True, exist_ok=True)
-    (root / "meta" / "info.json").write_text(json.dumps({"total_frames": 600, "fps": 20, "total_episodes": 2}))
-    (root / "meta" / "mimicplay.json").write_text(json.dumps({"kind": kind, "settings": {"generator_version": version}}))
+    """A dataset of `kind` whose meta/mimicplay.json records generator `version`."""
+    fake_dataset(root, mimicplay={"kind": kind, "settings": {"generator_version": version}})
 
 
 def test_datasets_of_an_older_generator_stop_the_runner_or_are_made_again(tmp_path, monkeypatch, capsys):
