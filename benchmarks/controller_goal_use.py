@@ -6,11 +6,14 @@ episode (at the same fraction of that episode), it ignores the plan, and in clos
 only guess which task it is doing. Printed per dataset: the mean per-window action NLL with the own
 goal (H ~ U[goal_horizon_min, goal_horizon_max] ahead, as in training) and with the swapped goal,
 over windows spread evenly over the dataset (or, with `--first-frames N`, over the first N frames
-of each episode, where the trained tasks start alike and only the plan says which one it is);
-evaluation mode (no dropout), the checkpoint's own pre-processor.
+of each episode, where the trained tasks start alike and only the plan says which one it is; or,
+with `--after-subgoal N`, over the N frames after each subgoal but the last is completed, where the
+arm has just let go and its recent history says nothing of what comes next); evaluation mode (no
+dropout), the checkpoint's own pre-processor.
 
     python benchmarks/controller_goal_use.py --policy RUN/controller/checkpoints/last/pretrained_model \
         --dataset DATA/prompts/robot --dataset DATA/robot_demos
+    python benchmarks/controller_goal_use.py ... --after-subgoal 40 --windows 120
 """
 
 from __future__ import annotations
@@ -51,24 +54,61 @@ def swapped_goals(goal: np.ndarray, episode: np.ndarray, bounds: dict[int, tuple
     return out
 
 
-def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames: int | None) -> np.ndarray:
-    """Frame indices of the windows: `windows` spread evenly over the dataset, or, with
-    `first_frames`, windows // episodes per episode spread over each episode's first frames (where
-    the trained tasks all start alike and only the plan can tell the controller which one it does)."""
+def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames: int | None,
+                  transitions: np.ndarray | None = None, after_subgoal: int | None = None) -> np.ndarray:
+    """Frame indices of the windows: `windows` spread evenly over the dataset; with `first_frames`,
+    windows // episodes per episode spread over each episode's first frames (where the trained tasks
+    all start alike and only the plan can tell the controller which one it does); with
+    `after_subgoal`, windows // len(transitions) spread over the `after_subgoal` frames that follow
+    each of `transitions` (see `subgoal_transitions`), clipped to its episode."""
+    from lerobot_mimicplay.evaluation.figures import episode_start_frames
+
+    if after_subgoal is not None:
+        if transitions is None or not len(transitions):
+            raise ValueError("--after-subgoal needs episodes in which a subgoal other than the last is completed.")
+        ends = {frame: next(end for start, end in bounds.values() if start <= frame < end) for frame in transitions}
+        ranges = [(int(frame), ends[frame]) for frame in transitions]
+        index, _ = episode_start_frames(ranges, max(1, windows // len(ranges)), after_subgoal)
+        return index
     if first_frames is None:
         total = max(end for _, end in bounds.values())
         return np.linspace(0, total - 1, windows).round().astype(int)
-    from lerobot_mimicplay.evaluation.figures import episode_start_frames
-
     index, _ = episode_start_frames([bounds[e] for e in sorted(bounds)], max(1, windows // len(bounds)), first_frames)
     return index
 
 
+def subgoal_transitions(completed: np.ndarray, bounds: dict[int, tuple[int, int]], subgoals: dict[int, int]) -> np.ndarray:
+    """Frame indices at which an episode's `subgoals_completed` count goes up, except to its task's
+    number of subgoals (`subgoals`, per episode): the task is done then and nothing comes next.
+    (Generated episodes end on the step that completes the last subgoal, so that rise is rarely stored.)"""
+    frames = []
+    for episode, (start, end) in bounds.items():
+        count = completed[start:end]
+        rises = np.flatnonzero(np.diff(count) > 0) + 1
+        frames += [start + int(r) for r in rises if count[r] < subgoals[episode]]
+    return np.asarray(sorted(frames), dtype=np.int64)
+
+
+def episode_subgoal_counts(dataset_root: Path) -> dict[int, int]:
+    """{episode: its task's number of subgoals}, from the task names of meta/mimicplay.json."""
+    from lerobot_mimicplay.constants import MIMICPLAY_META_FILE
+    from lerobot_mimicplay.envs.tasks import get_task
+
+    meta = dataset_root / MIMICPLAY_META_FILE
+    records = json.loads(meta.read_text()).get("episodes", []) if meta.is_file() else []
+    counts = {int(r["episode_index"]): len(get_task(r["task_name"]).subgoals) for r in records if "task_name" in r}
+    if not counts:
+        raise ValueError(f"{meta} names no episode's task, which --after-subgoal needs to know each task's last "
+                         "subgoal: use robot data from `mimicplay-generate robot-demos` or `prompts --sources robot`.")
+    return counts
+
+
 def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int,
-             first_frames: int | None = None) -> dict:
+             first_frames: int | None = None, after_subgoal: int | None = None) -> dict:
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.factory import resolve_delta_timestamps
 
+    from lerobot_mimicplay.datagen.dataset_io import SUBGOALS_COMPLETED
     from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
 
     cfg = policy.config
@@ -80,7 +120,14 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
     policy.attach_dataset(dataset_root)
     bounds = {e: (int(probe.meta.episodes[e]["dataset_from_index"]), int(probe.meta.episodes[e]["dataset_to_index"]))
               for e in range(probe.meta.total_episodes)}
-    chosen = window_starts(bounds, windows, first_frames)
+    transitions = None
+    if after_subgoal is not None:
+        if SUBGOALS_COMPLETED not in probe.meta.features:
+            raise ValueError(f"{dataset_root} has no '{SUBGOALS_COMPLETED}' feature, which --after-subgoal reads: "
+                             "use robot data from `mimicplay-generate robot-demos` or `prompts --sources robot`.")
+        completed = np.asarray(probe.hf_dataset.with_format("numpy")[SUBGOALS_COMPLETED]).reshape(-1)
+        transitions = subgoal_transitions(completed, bounds, episode_subgoal_counts(dataset_root))
+    chosen = window_starts(bounds, windows, first_frames, transitions, after_subgoal)
     rng = np.random.default_rng(seed)
     nll = {"own goal": [], "other task's goal": []}
     for start in range(0, len(chosen), batch_size):
@@ -97,6 +144,7 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
     own, other = np.asarray(nll["own goal"]), np.asarray(nll["other task's goal"])
     return {
         "dataset": str(dataset_root), "windows": len(own), "episodes": len(bounds), "first_frames": first_frames,
+        "after_subgoal": after_subgoal, "transitions": None if transitions is None else len(transitions),
         "nll_own_goal": float(own.mean()), "nll_other_task_goal": float(other.mean()),
         "nll_gap": float(other.mean() - own.mean()),
         "windows_worse_with_other_goal": float((other > own).mean()),
@@ -110,15 +158,19 @@ def main() -> None:
     parser.add_argument("--windows", type=int, default=240, help="windows per dataset, spread evenly")
     parser.add_argument("--first-frames", type=int, default=None,
                         help="only windows within the first N frames of each episode (where tasks start alike)")
+    parser.add_argument("--after-subgoal", type=int, default=None,
+                        help="only windows within the N frames after each subgoal but the last is completed")
     parser.add_argument("--batch-size", type=int, default=16)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
+    if args.first_frames is not None and args.after_subgoal is not None:
+        parser.error("--first-frames and --after-subgoal choose the windows in two different ways: pass one.")
     torch.manual_seed(args.seed)
     policy, pre = load_controller(args.policy)
     results = {"policy": str(args.policy), "datasets": []}
     for root in args.dataset:
-        r = goal_use(policy, pre, root, args.windows, args.batch_size, args.seed, args.first_frames)
+        r = goal_use(policy, pre, root, args.windows, args.batch_size, args.seed, args.first_frames, args.after_subgoal)
         results["datasets"].append(r)
         print(f"{root}: action NLL {r['nll_own_goal']:.2f} with the own goal, {r['nll_other_task_goal']:.2f} with "
               f"another task's (gap {r['nll_gap']:+.2f}; {100 * r['windows_worse_with_other_goal']:.0f}% of "

@@ -383,6 +383,18 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     # Windows spread over the whole dataset, or over the first frames of each episode.
     assert script.window_starts(bounds, 5, None).tolist() == [0, 12, 24, 37, 49]
     assert script.window_starts(bounds, 8, 5).tolist() == [0, 4, 10, 14, 30, 34, 40, 44]
+    # Or over the frames after each subgoal but a task's last: counts rise at 3 and 7 in episode 0, whose
+    # task has 2 subgoals (7 completes it), at 15, 20 and 25 in episode 1, of 4 subgoals (its last
+    # completion is not stored); episodes 2 and 3 complete nothing.
+    completed = np.zeros(50, dtype=np.int64)
+    completed[3:7], completed[7:10] = 1, 2
+    completed[15:20], completed[20:25], completed[25:30] = 1, 2, 3
+    transitions = script.subgoal_transitions(completed, bounds, {0: 2, 1: 4, 2: 3, 3: 3})
+    assert transitions.tolist() == [3, 15, 20, 25]
+    transitions = transitions[:3]
+    assert script.window_starts(bounds, 6, None, transitions, after_subgoal=20).tolist() == [3, 9, 15, 29, 20, 29]
+    with pytest.raises(ValueError, match="subgoal other than the last"):
+        script.window_starts(bounds, 6, None, transitions[:0], after_subgoal=20)
 
     folder = saved_controller_checkpoint(robot_demos_root, planner_checkpoint, tmp_path / "pretrained_model")
     loaded, loaded_pre = script.load_controller(folder)
@@ -390,6 +402,8 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     assert result["windows"] == 12 and result["episodes"] >= 2
     assert np.isfinite([result["nll_own_goal"], result["nll_other_task_goal"]]).all()
     assert result["nll_gap"] == pytest.approx(result["nll_other_task_goal"] - result["nll_own_goal"])
+    with pytest.raises(ValueError, match="no 'subgoals_completed' feature"):  # these tiny demos record none
+        script.goal_use(loaded, loaded_pre, robot_demos_root, windows=12, batch_size=4, seed=0, after_subgoal=10)
 
 
 def _window_of(policy, batch) -> torch.Tensor:
