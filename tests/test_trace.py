@@ -19,6 +19,7 @@ from policy_data import (  # noqa: F401  (fixtures)
 
 from lerobot_mimicplay.envs.controller import ControlLimits
 from lerobot_mimicplay.evaluation.trace import (
+    decoded_plan,
     gripper_open_probability,
     joints_at_limit,
     moved_objects,
@@ -49,6 +50,23 @@ def test_trace_table_reports_motion_and_refuses_an_empty_trace():
     assert "| 20 | 20 | 25 |" in table and len(table.strip().splitlines()) == 2 + 3
     with pytest.raises(ValueError, match="trace is empty"):
         trace_table([])
+
+
+def test_decoded_plan_is_env_0s_plan_at_the_current_step():
+    class Planner:  # decodes a plan into two points: the plan's first 3 numbers, then the effector
+        def predict_trajectory(self, plan, effector):
+            return torch.stack([plan[:3], effector])
+
+    plan = torch.arange(2 * 3 * 4, dtype=torch.float32).reshape(2, 3, 4)  # (N envs, T history steps, D)
+    effector = -torch.arange(2 * 3 * 3, dtype=torch.float32).reshape(2, 3, 3)
+    assert decoded_plan(Planner(), plan, effector) == [[8.0, 9.0, 10.0], [-6.0, -7.0, -8.0]]  # env 0, step T - 1
+    assert decoded_plan(Planner(), plan[:, -1], effector[:, -1]) == [[8.0, 9.0, 10.0], [-6.0, -7.0, -8.0]]
+    rows = [{"step": 0, "prompt_progress": 0, "goal_frame": 5, "effector": [0.0, 0.0, 1.0], "action": [0.0] * 7,
+             "gripper_open_probability": 0.5, "heaviest_mode_weight": 1.0,
+             "plan_trajectory": [[0.1, 0.2, 1.0], [0.3, 0.4, 1.1]]}]
+    table = trace_table(rows, every=1).splitlines()
+    assert "| plan ends at xyz (m) |" in table[0] and table[1].count("---") == 8
+    assert table[2] == "| 0 | 0 | 5 | 0.000, 0.000, 1.000 | 0.0 | 0.300, 0.400, 1.100 | +0.00 | 0.50 |"
 
 
 def test_trace_table_lists_the_objects_moved_since_the_first_step():
@@ -115,6 +133,11 @@ def test_rollout_trace_runs_lerobot_eval_and_records_every_step(robot_demos_root
         assert len(row["arm_qpos"]) == 7 and len(row["env_action"]) == 7
         assert 0 <= row["target_lead_m"] <= ControlLimits().max_lead_m + 1e-4
         assert 0 <= row["target_lead_rad"] <= ControlLimits().max_lead_rad + 1e-4
+        plan = np.array(row["plan_trajectory"])
+        assert plan.shape == (policy.planner.config.trajectory_points, 3) and np.isfinite(plan).all()
+    # The plan's decoding follows the robot: its points are world positions near the effector, not offsets.
+    # (effector offsets unmapped would lie ~2 m away, at the world origin)
+    assert all(np.linalg.norm(np.array(row["plan_trajectory"][0]) - row["effector"]) < 0.5 for row in trace["steps"])
     # The env's actions replayed on the same seed redo the episode without the policy.
     from lerobot_mimicplay.envs.kitchen_env import MimicPlayKitchenEnv
 

@@ -1,6 +1,11 @@
 """Per-step trace of one `mimicplay` evaluation episode: where the prompt is, where the effector is,
-what the controller commands, how sure its mixture is of opening the gripper, and what that step
-did to the objects (microwave door angle, knobs, kettle, ...).
+where the planner's latent plan says it goes next (its decoded trajectory), what the controller
+commands, how sure its mixture is of opening the gripper, and what that step did to the objects
+(microwave door angle, knobs, kettle, ...).
+
+The decoded plan splits the blame of a wrong turn: a plan that heads for the kettle while the arm
+heads for the slide cabinet is the controller's failure; a plan that heads for the cabinet too is
+the planner's (or its goal frame's).
 
 The episode logs say which subgoals an episode reached; the trace says what happened between them
 (e.g. the arm stuck against a handle with the gripper closed, while the prompt has moved on). It
@@ -100,15 +105,33 @@ def traced_env(objects: list[dict[str, Any]]) -> Iterator[None]:
         MimicPlayKitchenEnv.step = original_step
 
 
+def decoded_plan(planner: Any, plan: Tensor, effector: Tensor) -> list[list[float]]:
+    """Env 0's current latent plan decoded into the future effector trajectory it stands for (the
+    heaviest mode's mean, `trajectory_points` x 3, world metres). `plan` and `effector` are what
+    the controller's conditioning got: (N, D) and (N, 3), or (N, T, ...) over its history window,
+    whose last position is the current step."""
+    latest_plan = plan[0].reshape(-1, plan.shape[-1])[-1]
+    latest_effector = effector[0].reshape(-1, effector.shape[-1])[-1]
+    points = planner.predict_trajectory(latest_plan.float(), latest_effector.float())
+    return [_rounded(point) for point in points]
+
+
 @contextmanager
 def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
-    """While active, every `MimicPlayPolicy.select_action` appends one row for env 0 to `rows`."""
+    """While active, every `MimicPlayPolicy.select_action` appends one row for env 0 to `rows`,
+    with the decoded latent plan (`plan_trajectory`) where the policy has a planner."""
     from lerobot_mimicplay.policies.mimicplay import modeling_mimicplay as modeling
 
     policy_class = modeling.MimicPlayPolicy
     pickers = ("mixture_most_likely_mean", "mixture_sampled_mode_mean", "mixture_sample")
     original_select, originals = policy_class.select_action, {name: getattr(modeling, name) for name in pickers}
-    last: dict[str, MixtureParams] = {}
+    original_conditioning = policy_class._conditioning
+    last: dict[str, Any] = {}
+
+    def conditioning(self, current: Tensor, goal: Tensor, effector: Tensor) -> Tensor:
+        result = original_conditioning(self, current, goal, effector)
+        last["plan"] = (result, effector)
+        return result
 
     def remember(pick):
         def wrapped(params: MixtureParams) -> Tensor:
@@ -117,9 +140,14 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
         return wrapped
 
     def select_action(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
+        last.pop("plan", None)
         action = original_select(self, batch, **kwargs)
         progress = self.prompt_progress(0)
         params = last["params"]
+        plan = {}
+        if self.planner is not None and "plan" in last:
+            with torch.no_grad():
+                plan["plan_trajectory"] = decoded_plan(self.planner, *last["plan"])
         rows.append({
             "step": len(rows),
             "prompt_progress": progress.progress,
@@ -128,16 +156,19 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
             "action": _rounded(action[0]),
             "gripper_open_probability": round(float(gripper_open_probability(params)[0]), 4),
             "heaviest_mode_weight": round(float(torch.softmax(params.logits[0].float(), -1).max()), 4),
+            **plan,
         })
         return action
 
     policy_class.select_action = select_action
+    policy_class._conditioning = conditioning
     for name, pick in originals.items():
         setattr(modeling, name, remember(pick))
     try:
         yield
     finally:
         policy_class.select_action = original_select
+        policy_class._conditioning = original_conditioning
         for name, pick in originals.items():
             setattr(modeling, name, pick)
 
@@ -158,26 +189,31 @@ def moved_objects(start: dict[str, Any], now: dict[str, Any], tolerance: float =
 
 def trace_table(rows: list[dict[str, Any]], every: int = 50, moved_over: int = 10) -> str:
     """Markdown: every `every` steps the prompt progress and goal frame, the effector (m), how far it
-    moved in the next `moved_over` steps (cm), the gripper command, P(open) and, where the rows carry
-    them (`with_objects`), the objects moved since the episode's first step and the arm joints at a
-    limit, and how far the IK target leads the TCP (cm, rad; where the rows carry it)."""
+    moved in the next `moved_over` steps (cm), where the decoded plan ends (m; where the rows carry
+    it), the gripper command, P(open) and, where the rows carry them (`with_objects`), the objects
+    moved since the episode's first step and the arm joints at a limit, and how far the IK target
+    leads the TCP (cm, rad; where the rows carry it)."""
     if not rows:
         raise ValueError("The trace is empty: did lerobot-eval run a mimicplay policy?")
     effector = np.array([row["effector"] for row in rows])
     has_objects = "objects" in rows[0]
     has_lead = "target_lead_m" in rows[0]
+    has_plan = "plan_trajectory" in rows[0]
     lines = [
         f"| step | prompt progress | goal frame | effector xyz (m) | moved in next {moved_over} steps (cm) "
-        "| gripper command | P(open) |" + (" objects moved | arm joints at a limit |" if has_objects else "")
+        + ("| plan ends at xyz (m) " if has_plan else "")
+        + "| gripper command | P(open) |" + (" objects moved | arm joints at a limit |" if has_objects else "")
         + (" target lead (cm, rad) |" if has_lead else ""),
-        "|---|---|---|---|---|---|---|" + ("---|---|" if has_objects else "") + ("---|" if has_lead else ""),
+        "|---|---|---|---|---|" + ("---|" if has_plan else "") + "---|---|" + ("---|---|" if has_objects else "")
+        + ("---|" if has_lead else ""),
     ]
     for row in rows[::every]:
         t = row["step"]
         moved = 100 * np.linalg.norm(effector[min(t + moved_over, len(rows) - 1)] - effector[t])
         xyz = ", ".join(f"{v:.3f}" for v in row["effector"])
+        plan_end = f"| {', '.join(f'{v:.3f}' for v in row['plan_trajectory'][-1])} " if has_plan else ""
         line = (
-            f"| {t} | {row['prompt_progress']} | {row['goal_frame']} | {xyz} | {moved:.1f} "
+            f"| {t} | {row['prompt_progress']} | {row['goal_frame']} | {xyz} | {moved:.1f} {plan_end}"
             f"| {row['action'][GRIPPER_DIM]:+.2f} | {row['gripper_open_probability']:.2f} |"
         )
         if has_objects:
