@@ -1,9 +1,10 @@
 """Trace one evaluation episode of a `mimicplay` checkpoint step by step (evaluation/trace.py).
 
 Runs the real `lerobot-eval` in this process, one env, one episode, and prints every 50 steps the
-prompt progress and goal frame, the effector position, how far it moved, the gripper command and
-the mixture's probability of opening the gripper, and the objects moved so far; writes every
-step (object state included) to --out.
+prompt progress and goal frame, the effector position, how far it moved, where the planner's
+decoded plan ends, the gripper command and the mixture's probability of opening the gripper, and
+the objects moved so far; writes every step (object state and the whole decoded plan included)
+to --out.
 
     python benchmarks/rollout_trace.py --policy RUN/controller/checkpoints/last/pretrained_model \
         --task task_1 --seed 100002 --prompts DATA/prompts/robot --out trace.json
