@@ -60,14 +60,13 @@ def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames
     windows // episodes per episode spread over each episode's first frames (where the trained tasks
     all start alike and only the plan can tell the controller which one it does); with
     `after_subgoal`, windows // len(transitions) spread over the `after_subgoal` frames that follow
-    each of `transitions` (see `subgoal_transitions`), clipped to its episode."""
+    each of `transitions` ((frame, episode end) rows of `subgoal_transitions`), clipped to its episode."""
     from lerobot_mimicplay.evaluation.figures import episode_start_frames
 
     if after_subgoal is not None:
         if transitions is None or not len(transitions):
             raise ValueError("--after-subgoal needs episodes in which a subgoal other than the last is completed.")
-        ends = {frame: next(end for start, end in bounds.values() if start <= frame < end) for frame in transitions}
-        ranges = [(int(frame), ends[frame]) for frame in transitions]
+        ranges = [(int(frame), int(end)) for frame, end in transitions]
         index, _ = episode_start_frames(ranges, max(1, windows // len(ranges)), after_subgoal)
         return index
     if first_frames is None:
@@ -78,15 +77,16 @@ def window_starts(bounds: dict[int, tuple[int, int]], windows: int, first_frames
 
 
 def subgoal_transitions(completed: np.ndarray, bounds: dict[int, tuple[int, int]], subgoals: dict[int, int]) -> np.ndarray:
-    """Frame indices at which an episode's `subgoals_completed` count goes up, except to its task's
-    number of subgoals (`subgoals`, per episode): the task is done then and nothing comes next.
-    (Generated episodes end on the step that completes the last subgoal, so that rise is rarely stored.)"""
+    """(frame, episode end) rows, in frame order, of the frames at which an episode's
+    `subgoals_completed` count goes up, except to its task's number of subgoals (`subgoals`, per
+    episode): the task is done then and nothing comes next. (Generated episodes end on the step
+    that completes the last subgoal, so that rise is rarely stored.)"""
     frames = []
     for episode, (start, end) in bounds.items():
         count = completed[start:end]
         rises = np.flatnonzero(np.diff(count) > 0) + 1
-        frames += [start + int(r) for r in rises if count[r] < subgoals[episode]]
-    return np.asarray(sorted(frames), dtype=np.int64)
+        frames += [(start + int(r), end) for r in rises if count[r] < subgoals[episode]]
+    return np.asarray(sorted(frames), dtype=np.int64).reshape(-1, 2)
 
 
 def episode_subgoal_counts(dataset_root: Path) -> dict[int, int]:

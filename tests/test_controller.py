@@ -390,7 +390,7 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     completed[3:7], completed[7:10] = 1, 2
     completed[15:20], completed[20:25], completed[25:30] = 1, 2, 3
     transitions = script.subgoal_transitions(completed, bounds, {0: 2, 1: 4, 2: 3, 3: 3})
-    assert transitions.tolist() == [3, 15, 20, 25]
+    assert transitions.tolist() == [[3, 10], [15, 30], [20, 30], [25, 30]]  # (frame, its episode's end)
     transitions = transitions[:3]
     assert script.window_starts(bounds, 6, None, transitions, after_subgoal=20).tolist() == [3, 9, 15, 29, 20, 29]
     with pytest.raises(ValueError, match="subgoal other than the last"):
