@@ -347,6 +347,37 @@ def test_wrist_images_are_shifted_in_training_only(robot_demos_root, planner_che
         MimicPlayConfig(wrist_random_shift_px=-1)
 
 
+def test_observation_dropout_leaves_some_windows_only_their_plan(robot_demos_root, planner_checkpoint):
+    """A dropped window's loss does not depend on its wrist images or proprioception; a kept one's does;
+    evaluation drops nothing."""
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0, observation_dropout=0.5
+    )
+    batch = training_batch(policy, robot_demos_root, batch_size=8, seed=1)
+    changed = {
+        **batch,
+        "observation.images.wrist": batch["observation.images.wrist"].flip(-1),
+        OBS_ROBOT_STATE: batch[OBS_ROBOT_STATE] + 0.5,
+    }
+
+    def per_window(inputs):
+        torch.manual_seed(7)  # the same goals and the same dropped windows in both calls
+        with torch.no_grad():
+            return policy(inputs, reduction="none")
+
+    policy.train()
+    (plain, info), (moved, _) = per_window(batch), per_window(changed)
+    same = torch.isclose(plain, moved, rtol=0, atol=1e-6)
+    assert 0 < info["observation_dropped"] < 8
+    assert int(same.sum()) == info["observation_dropped"]  # exactly the dropped windows ignore the change
+    policy.eval()
+    (plain, info), (moved, _) = per_window(batch), per_window(changed)
+    assert "observation_dropped" not in info
+    assert not torch.isclose(plain, moved, rtol=0, atol=1e-6).any()
+    with pytest.raises(ValueError, match="observation_dropout is the fraction"):
+        MimicPlayConfig(observation_dropout=1.0)
+
+
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)

@@ -135,6 +135,11 @@ class MimicPlayConfig(PreTrainedConfig):
     # more steps for the same time (docs/policies.md, "Frozen wrist encoder"). The count of steps
     # done is saved in the checkpoint and survives --resume. null: train it throughout (the paper).
     wrist_encoder_train_steps: int | None = None
+    # Training only: the fraction of windows whose wrist features and proprioception are zeroed at
+    # every position, so that those windows' actions can only be read from the conditioning (the
+    # latent plan; GC-BC's view features). Against a controller that acts from its wrist view and
+    # history alone and ignores its plan (docs/benchmark.md, "Controller diagnosis"). 0: off (the paper).
+    observation_dropout: float = 0.0
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656
@@ -255,6 +260,11 @@ class MimicPlayConfig(PreTrainedConfig):
                     f"shift of the wrist images (wrist_random_shift_px={self.wrist_random_shift_px}) would make "
                     "wrong: set one of them only."
                 )
+        if not 0.0 <= self.observation_dropout < 1.0:
+            raise ValueError(
+                f"observation_dropout is the fraction of training windows that see only their conditioning, in "
+                f"[0, 1) (0: off); got {self.observation_dropout}."
+            )
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
         if not self.head_hidden_dims:

@@ -307,8 +307,23 @@ class MimicPlayPolicy(PreTrainedPolicy):
                 return self.planner.plan(current, goal, effector)
         return torch.cat([current.flatten(-2), goal.flatten(-2)], dim=-1)
 
-    def _tokens(self, wrist_features: Tensor, state: Tensor, conditioning: Tensor) -> Tensor:
-        return self.token(torch.cat([wrist_features, self.proprio(state), conditioning], dim=-1))
+    def _tokens(
+        self, wrist_features: Tensor, state: Tensor, conditioning: Tensor, observation_kept: Tensor | None = None
+    ) -> Tensor:
+        """One token per step from [wrist, proprio, c_t]; `observation_kept` ((B, 1, 1), 0 or 1) zeroes
+        the first two for the windows it marks 0 (`observation_dropout`)."""
+        observation = torch.cat([wrist_features, self.proprio(state)], dim=-1)
+        if observation_kept is not None:
+            observation = observation * observation_kept.to(observation.dtype)
+        return self.token(torch.cat([observation, conditioning], dim=-1))
+
+    def _observation_kept(self, windows: int, device: torch.device) -> Tensor | None:
+        """Per training window, 0 with probability `observation_dropout` (the window sees only its
+        conditioning), else 1; None when the option is off or the policy is not training."""
+        if not (self.training and self.config.observation_dropout):
+            return None
+        drop = torch.rand(windows, 1, 1, device=device) < self.config.observation_dropout
+        return (~drop).float()
 
     # ---------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Any], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
@@ -352,8 +367,11 @@ class MimicPlayPolicy(PreTrainedPolicy):
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
         wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
-        hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning))
+        kept = self._observation_kept(b, wrist_features.device)
+        hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning, kept))
         info = {"planner_frames_encoded": float(encoded)}
+        if kept is not None:
+            info["observation_dropped"] = float(b - kept.sum().item())
         if cfg.wrist_encoder_train_steps is not None:
             info["wrist_frames_encoded"] = float(wrist_encoded)
         return self.action_head(self.head(hidden)), info
