@@ -369,6 +369,9 @@ def main(argv: list[str] | None = None) -> None:
         "controller_RECIPE.json; needs a results file of its own (--results) and is best run in a work dir "
         "of its own",
     )
+    parser.add_argument("--data-workers", type=int, default=os.cpu_count() or 1,
+                        help="processes generating the robot demos (default: one per CPU core; the demos "
+                        "do not depend on it)")
     parser.add_argument("--dry-run", action="store_true", help="print the commands, run nothing")
     parser.add_argument(
         "--retrain-stale", action="store_true",
@@ -431,7 +434,7 @@ def run_study(args: argparse.Namespace, deadline: float | None) -> None:
         work_dir=args.work_dir, recipe=args.recipe, demos_per_task=args.demos_per_task,
         human_play_minutes=args.human_play_minutes, eval_episodes=args.eval_episodes,
         configs_dir=REPO / "configs" / "policy", recovery_pushes_hz=args.recovery_pushes_hz,
-        stage2_recipe=args.stage2_recipe,
+        stage2_recipe=args.stage2_recipe, data_workers=args.data_workers,
     )
     log_dir = settings.work_dir / "logs"
     needed = study.datasets_needed(methods)

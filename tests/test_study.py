@@ -422,6 +422,7 @@ def test_a_dataset_generated_anew_makes_the_steps_that_read_it_stale(tmp_path):
     assert f"{settings.data('robot_demos')}: {recorded[str(settings.data('robot_demos'))]} -> not read now" in reasons
     (robot_step,) = study.data_steps(pushed, None, {"robot_demos"})
     assert robot_step.command[-2:] == ["--recovery-pushes-hz", "0.5"]
+    assert robot_step.command[robot_step.command.index("--workers") + 1] == "1"  # the settings' default
     assert str(tmp_path / "data" / "robot_demo_shards_pushes0.5") in robot_step.command
     # The same data and runs copied to another work dir (`cp -a`, for an experiment): not stale;
     # the data of another folder with other content is (the pushed demos above).

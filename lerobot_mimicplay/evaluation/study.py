@@ -44,6 +44,9 @@ class StudySettings:
     # An experiment's stage-2 recipe (a file stem in configs_dir) in place of `controller_{recipe}`
     # for every MimicPlay controller; None: the study's own. GC-BC and LeRobot's policies keep theirs.
     stage2_recipe: str | None = None
+    # Processes generating the robot demos (`mimicplay-generate robot-demos --workers`); the episodes
+    # do not depend on it. The runner runs one step at a time, so the generator may take every core.
+    data_workers: int = 1
 
     def data(self, name: str) -> Path:
         """The folder of dataset `name` (a logical name: `robot_demos`, `human_play`, ...)."""
@@ -279,7 +282,7 @@ def data_steps(settings: StudySettings, extra_demos_per_task: int | None, needed
     tasks = ",".join(TRAINED_TASKS)
     size = ["--image-size", str(settings.image_size)]
     # Both robot sets share episodes (seed 0): the fair set copies the first 20 per task from the cache.
-    robot = [*size, "--shard-cache", str(settings.data("robot_demo_shards"))]
+    robot = [*size, "--shard-cache", str(settings.data("robot_demo_shards")), "--workers", str(settings.data_workers)]
     if settings.recovery_pushes_hz > 0:
         robot += ["--recovery-pushes-hz", f"{settings.recovery_pushes_hz:g}"]
 
