@@ -501,3 +501,37 @@ def test_frozen_wrist_encoder_settings_are_checked():
         MimicPlayConfig(wrist_encoder_train_steps=-1)
     with pytest.raises(ValueError, match="set one of them only"):
         MimicPlayConfig(wrist_encoder_train_steps=100, wrist_random_shift_px=2)
+
+
+def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_root, tmp_path):
+    """context_length 1 (no history: the copycat check, docs/benchmark.md) through every path, on
+    video data: LeRobot drops the time axis of video frames queried at one timestamp."""
+    from policy_data import make_robot_demos
+
+    video_root = make_robot_demos(tmp_path / "robot_demos", episodes=2, frames_per_episode=20, use_videos=True)
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        video_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root),
+        context_length=1, wrist_grad_frames=1, wrist_encoder_train_steps=1,
+    )
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-2)
+    encoded = []
+    for seed in (1, 2):
+        batch = training_batch(policy, video_root, batch_size=4, seed=seed)
+        assert batch["observation.images.wrist"].ndim == 4  # (B, C, H, W), as lerobot-train passes it
+        policy.train()
+        loss, info = policy(batch)
+        assert torch.isfinite(loss)
+        encoded.append(info["wrist_frames_encoded"])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert policy.wrist_encoder_frozen
+    assert encoded[0] == 4.0 and 0 <= encoded[1] <= 4.0  # one frame per window; then the frozen cache
+    policy.eval()
+    policy.reset()
+    obs = {k: v for k, v in batch.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
+    obs = {k: (v[:, -1] if v.ndim == 3 else v) for k, v in obs.items()}  # state (B, 1, D) -> (B, D)
+    obs["task"] = list(batch["task"])
+    actions = [policy.select_action(obs) for _ in range(3)]
+    assert all(a.shape == (4, 7) and torch.isfinite(a).all() for a in actions)

@@ -397,6 +397,27 @@ def test_decoding_benchmark_reads_current_frames_windows_and_goals_of_each_varia
         assert [g.shape for g in goals] == [(bench.BATCH, 3, 32, 32)] * 2
 
 
+def test_action_history_stats_separates_task_directions_from_copying():
+    script = load_benchmark("action_history_stats")
+    # two episodes of two tasks, 4 frames each: task 0 moves along +x, task 1 along +y, at constant speed
+    actions = np.zeros((8, 7))
+    actions[:4, 0] = 1.0
+    actions[4:, 1] = 1.0
+    episode = np.repeat([0, 1], 4)
+    frame = np.tile(np.arange(4), 2)
+    task = np.repeat([0, 1], 4)
+    stats = script.history_stats(actions, episode, frame, task, [(0, 2), (2, 4)])
+    first = stats["ranges"]["0-2"]
+    assert first["per_task"][0]["mean"] == [1.0, 0.0, 0.0] and first["per_task"][1]["mean"] == [0.0, 1.0, 0.0]
+    assert first["per_task"][0]["within_std"] == 0.0 and first["mean_distance_between_tasks"] == pytest.approx(2**0.5, abs=1e-3)
+    # constant motion: copying the previous action of the same episode explains everything; the
+    # episode boundary (task 0's last action -> task 1's first) is not counted as a copy
+    assert stats["residual_std_after_copying_previous"] == [0.0, 0.0, 0.0]
+    assert stats["action_std"][0] == 0.5
+    with pytest.raises(SystemExit):
+        script.parse_range("10-5")
+
+
 def test_goal_horizon_stats_counts_clamped_goals_and_subgoals_ahead(tmp_path, capsys):
     script = load_benchmark("goal_horizon_stats")
     episodes = [{"task_name": "task_1", "frames": 10, "completed_at_frame": [2, 5, 9]}]

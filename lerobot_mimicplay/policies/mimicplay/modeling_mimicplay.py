@@ -343,6 +343,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         forward's loss; one goal per window (`GOAL_INDEX` or sampled). Public so that a diagnostic can
         set it beside select_action on the same frames (benchmarks/inference_parity.py)."""
         cfg = self.config
+        batch = self._with_window_axis(batch)
         wrist = batch[cfg.wrist_image_key]
         if wrist.ndim != 5:
             raise ValueError(
@@ -375,6 +376,15 @@ class MimicPlayPolicy(PreTrainedPolicy):
         if cfg.wrist_encoder_train_steps is not None:
             info["wrist_frames_encoded"] = float(wrist_encoded)
         return self.action_head(self.head(hidden)), info
+
+    def _with_window_axis(self, batch: dict[str, Any]) -> dict[str, Any]:
+        """The batch with its window images as (B, T, C, H, W). LeRobot's dataset drops the time axis
+        of video frames queried at a single timestamp, so with `context_length` 1 they come as
+        (B, C, H, W); state and actions keep theirs."""
+        if self.config.context_length != 1:
+            return batch
+        keys = [self.config.wrist_image_key, *self.conditioning_keys]
+        return {k: (v.unsqueeze(1) if k in keys and isinstance(v, Tensor) and v.ndim == 4 else v) for k, v in batch.items()}
 
     def _count_wrist_training_step(self) -> None:
         """One more training step for a wrist encoder that is still trained; freeze it at the limit."""
