@@ -288,9 +288,11 @@ def training_batch(policy, dataset_root: Path, batch_size: int = 4, seed: int = 
 
 
 def observation_from_window(batch: dict, step: int = -1) -> dict:
-    """A single-step observation (what lerobot-eval passes to select_action) cut from a window batch."""
+    """A single-step observation (what lerobot-eval passes to select_action) cut from a window batch:
+    state (B, T, D) and images (B, T, C, H, W) lose their time axis; images that came without one
+    ((B, C, H, W): LeRobot's video frames of a one-step window) are kept as they are."""
     obs = {
-        k: (v[:, step] if v.ndim >= 3 else v)
+        k: (v[:, step] if v.ndim in (3, 5) else v)
         for k, v in batch.items()
         if k.startswith("observation.") and not k.endswith("_is_pad")
     }

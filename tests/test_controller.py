@@ -530,8 +530,6 @@ def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_
     assert encoded[0] == 4.0 and 0 <= encoded[1] <= 4.0  # one frame per window; then the frozen cache
     policy.eval()
     policy.reset()
-    obs = {k: v for k, v in batch.items() if k.startswith("observation.") and not k.endswith("_is_pad")}
-    obs = {k: (v[:, -1] if v.ndim == 3 else v) for k, v in obs.items()}  # state (B, 1, D) -> (B, D)
-    obs["task"] = list(batch["task"])
+    obs = observation_from_window(batch)
     actions = [policy.select_action(obs) for _ in range(3)]
     assert all(a.shape == (4, 7) and torch.isfinite(a).all() for a in actions)
