@@ -533,3 +533,51 @@ def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_
     obs = observation_from_window(batch)
     actions = [policy.select_action(obs) for _ in range(3)]
     assert all(a.shape == (4, 7) and torch.isfinite(a).all() for a in actions)
+
+
+def test_a_standardised_plan_is_gathered_in_training_saved_and_used_at_inference(
+    robot_demos_root, planner_checkpoint, prompts_root, tmp_path
+):
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root),
+        plan_normalization="standard", plan_stats_steps=2,
+    )
+    batches = [training_batch(policy, robot_demos_root, batch_size=4, seed=s) for s in (1, 2, 3)]
+    optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-3)
+    for batch in batches:
+        policy.train()
+        loss, _ = policy(batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    norm = policy.plan_normalizer
+    t = TINY_CONTROLLER["context_length"]
+    assert int(norm.batches_seen) == 2 and float(norm.count) == 2 * 4 * t  # the third batch did not count
+    mean, std = norm.statistics()
+    assert float(mean.abs().max()) > 0 and float(std.min()) > 0
+    # The token reads the standardised plan: the same goal gives (plan - mean) / std.
+    current = torch.randn(3, len(policy.conditioning_keys), policy.view_feature_dim)
+    effector = torch.randn(3, 3)
+    with torch.no_grad():
+        raw = policy.planner.plan(current, current, effector)
+        assert torch.allclose(policy._conditioning(current, current, effector), (raw - mean) / std, atol=1e-5)
+
+    policy.eval()
+    obs = observation_from_window(batches[0])
+    actions = [policy.select_action(obs) for _ in range(3)]
+    policy.save_pretrained(tmp_path / "ckpt")
+    loaded = MimicPlayPolicy.from_pretrained(tmp_path / "ckpt")
+    assert int(loaded.plan_normalizer.batches_seen) == 2 and not loaded.plan_normalizer.gathering
+    loaded.reset()
+    for expected in actions:
+        assert torch.equal(loaded.select_action(obs), expected)
+
+
+def test_plan_normalization_is_checked():
+    with pytest.raises(ValueError, match="plan_normalization must be one of"):
+        MimicPlayConfig(plan_normalization="layer")
+    with pytest.raises(ValueError, match="GC-BC"):
+        MimicPlayConfig(use_planner=False, plan_normalization="standard")
+    with pytest.raises(ValueError, match="plan_stats_steps"):
+        MimicPlayConfig(plan_stats_steps=0)

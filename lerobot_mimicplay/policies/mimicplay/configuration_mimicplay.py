@@ -37,6 +37,7 @@ from lerobot_mimicplay.policies.common.amp import disable_emulated_cpu_amp
 PLANNER_FEATURE_REUSE = ("cache", "batch", "none")
 PROMPT_MODES = ("progress", "fixed_rate")
 HISTORY_GOALS = ("per_step", "current")
+PLAN_NORMALIZATIONS = ("none", "standard")
 ACTION_SELECTION = ("mode", "sampled_mode", "sample")
 
 
@@ -140,6 +141,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # latent plan; GC-BC's view features). Against a controller that acts from its wrist view and
     # history alone and ignores its plan (docs/benchmark.md, "Controller diagnosis"). 0: off (the paper).
     observation_dropout: float = 0.0
+    # The latent plan as the token reads it: "none" (the paper) or "standard" (each dimension to
+    # mean 0, std 1, with statistics gathered over the first `plan_stats_steps` training batches and
+    # then fixed; saved in the checkpoint). The plan is an unnormalised ReLU output whose task-telling
+    # part is small beside what all tasks share (docs/policies.md, "Plan standardisation").
+    plan_normalization: str = "none"
+    plan_stats_steps: int = 100
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656
@@ -265,6 +272,13 @@ class MimicPlayConfig(PreTrainedConfig):
                 f"observation_dropout is the fraction of training windows that see only their conditioning, in "
                 f"[0, 1) (0: off); got {self.observation_dropout}."
             )
+        if self.plan_normalization != "none" and not self.use_planner:
+            raise ValueError(
+                f"plan_normalization='{self.plan_normalization}' standardises the planner's latent plan; GC-BC "
+                "(use_planner=false) has none: leave it 'none'."
+            )
+        if self.plan_stats_steps < 1:
+            raise ValueError(f"plan_stats_steps must be >= 1 training batch, got {self.plan_stats_steps}.")
         if self.n_embd % self.n_head:
             raise ValueError(f"n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head}).")
         if not self.head_hidden_dims:
@@ -273,6 +287,7 @@ class MimicPlayConfig(PreTrainedConfig):
             ("planner_feature_reuse", self.planner_feature_reuse, PLANNER_FEATURE_REUSE),
             ("prompt_mode", self.prompt_mode, PROMPT_MODES),
             ("history_goal", self.history_goal, HISTORY_GOALS),
+            ("plan_normalization", self.plan_normalization, PLAN_NORMALIZATIONS),
             ("action_selection", self.action_selection, ACTION_SELECTION),
             ("inference_acceleration", self.inference_acceleration, INFERENCE_ACCELERATIONS),
         ):

@@ -44,6 +44,7 @@ from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner imp
 from .configuration_mimicplay import MimicPlayConfig
 from .feature_cache import FrameFeatureCache, first_positions
 from .gpt import CausalTransformer
+from .plan_normalizer import PlanStandardizer
 from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
 from .processor_mimicplay import PACKED_LAYOUT_KEY, SPLIT_PACKED_STATE_STEP, packed_layout
 from .prompting import PromptLibrary, PromptProgress, prompt_time_scale
@@ -92,6 +93,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
         if config.wrist_encoder_train_steps is not None:
             # Training steps the wrist encoder has had; a weight, so a checkpoint (and --resume) keeps it.
             self.register_buffer("wrist_encoder_steps", torch.zeros((), dtype=torch.long))
+        self.plan_normalizer = (
+            PlanStandardizer(conditioning_dim, config.plan_stats_steps) if config.plan_normalization == "standard" else None
+        )
         self.proprio = nn.Linear(state_dim, config.proprio_feature_dim)
         self.token = nn.Linear(config.image_feature_dim + config.proprio_feature_dim + conditioning_dim, config.n_embd)
         self.transformer = CausalTransformer(
@@ -304,7 +308,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         """c_t from per-view features of the current (..., V, F) and goal (..., V, F) frames."""
         if self.planner is not None:
             with torch.no_grad():
-                return self.planner.plan(current, goal, effector)
+                plan = self.planner.plan(current, goal, effector)
+            return plan if self.plan_normalizer is None else self.plan_normalizer(plan)
         return torch.cat([current.flatten(-2), goal.flatten(-2)], dim=-1)
 
     def _tokens(

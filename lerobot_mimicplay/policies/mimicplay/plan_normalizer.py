@@ -1,0 +1,67 @@
+"""Per-dimension standardisation of the frozen planner's latent plan before stage 2 reads it.
+
+The plan is an unnormalised ReLU output (RMS norm ~15-18 in the study) in which the trained
+tasks differ by ~3 (docs/benchmark.md, "Controller diagnosis"): most of what varies is common to
+all tasks. Standardising every dimension (mean 0, std 1 over the training plans) puts the
+task-telling directions on the same footing as the rest and the plan on the scale of the other
+token parts. Like LeRobot's dataset statistics, the statistics are fixed once known; unlike them
+they are not in the dataset (the plan depends on the planner and on the sampled goals), so they
+are gathered from the first `steps` training batches and then frozen. They are buffers: saved in
+the checkpoint, restored by --resume, used as they are at inference.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+# A dimension's std is floored at this fraction of the mean std over dimensions: a ReLU unit that
+# was (almost) never active in training must not blow up when a new scene activates it.
+STD_FLOOR_FRACTION = 0.1
+
+
+class PlanStandardizer(nn.Module):
+    """(x - mean) / std per dimension, with statistics accumulated over the first `steps` training
+    calls (all positions of each batch's windows, exact running moments), then fixed."""
+
+    def __init__(self, dim: int, steps: int) -> None:
+        super().__init__()
+        if steps < 1:
+            raise ValueError(f"PlanStandardizer needs at least one training batch to gather statistics; got steps={steps}.")
+        self.steps = steps
+        self.register_buffer("batches_seen", torch.zeros((), dtype=torch.long))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
+
+    @property
+    def gathering(self) -> bool:
+        return int(self.batches_seen) < self.steps
+
+    def forward(self, plan: Tensor) -> Tensor:
+        if self.training and torch.is_grad_enabled() and self.gathering:
+            self._accumulate(plan.detach())
+        if float(self.count) == 0:
+            return plan  # never trained: nothing known yet, so leave the plan as it is
+        mean, std = self.statistics()
+        return (plan - mean.to(plan.dtype)) / std.to(plan.dtype)
+
+    def statistics(self) -> tuple[Tensor, Tensor]:
+        """Per-dimension mean and floored std (float32) of the plans seen so far."""
+        variance = self.m2 / self.count.clamp(min=1)
+        std = variance.sqrt()
+        floor = STD_FLOOR_FRACTION * std.mean()
+        return self.mean.float(), torch.maximum(std, floor).clamp(min=1e-6).float()
+
+    def _accumulate(self, plan: Tensor) -> None:
+        """Merge the batch's moments into the running ones (Chan et al.'s parallel update)."""
+        flat = plan.reshape(-1, plan.shape[-1]).double()
+        n = float(flat.shape[0])
+        batch_mean = flat.mean(0)
+        batch_m2 = ((flat - batch_mean) ** 2).sum(0)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.mean += delta * (n / total)
+        self.m2 += batch_m2 + delta**2 * (self.count * n / total)
+        self.count.copy_(total)
+        self.batches_seen += 1

@@ -1,0 +1,73 @@
+"""The latent plan's per-dimension standardisation (`plan_normalization: standard`)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from lerobot_mimicplay.policies.mimicplay.plan_normalizer import STD_FLOOR_FRACTION, PlanStandardizer
+
+
+def gathered(batches: list[torch.Tensor], steps: int) -> PlanStandardizer:
+    norm = PlanStandardizer(batches[0].shape[-1], steps)
+    norm.train()
+    for batch in batches:
+        norm(batch)
+    return norm
+
+
+def test_statistics_are_the_exact_moments_of_the_first_batches_only():
+    torch.manual_seed(0)
+    scale = torch.tensor([0.5, 2.0, 5.0, 1.0])
+    offset = torch.tensor([3.0, -1.0, 10.0, 0.0])
+    batches = [torch.randn(4, 10, 4) * scale + offset for _ in range(3)]  # (B, T, D) windows
+    late = torch.randn(4, 10, 4) * 100.0  # after the gathering steps: must not count
+    norm = gathered([*batches, late], steps=3)
+    seen = torch.cat(batches).reshape(-1, 4).double()
+    mean, std = norm.statistics()
+    assert int(norm.batches_seen) == 3 and not norm.gathering
+    assert torch.allclose(mean.double(), seen.mean(0), atol=1e-5)
+    assert torch.allclose(std.double(), seen.std(0, unbiased=False), atol=1e-5)
+    out = norm(torch.cat(batches))
+    assert torch.allclose(out.reshape(-1, 4).mean(0), torch.zeros(4), atol=1e-4)
+    assert torch.allclose(out.reshape(-1, 4).std(0, unbiased=False), torch.ones(4), atol=1e-4)
+
+
+def test_eval_mode_and_no_grad_do_not_gather():
+    plan = torch.randn(8, 6) + 5.0
+    norm = PlanStandardizer(6, steps=10)
+    norm.eval()
+    assert torch.equal(norm(plan), plan)  # nothing gathered yet: the plan passes unchanged
+    norm.train()
+    with torch.no_grad():
+        norm(plan)
+    assert int(norm.batches_seen) == 0 and float(norm.count) == 0
+    norm(plan)
+    assert int(norm.batches_seen) == 1 and float(norm.count) == 8
+    norm.eval()
+    norm(plan * 3)
+    assert float(norm.count) == 8
+
+
+def test_a_dimension_that_never_varied_is_floored_not_divided_by_zero():
+    plan = torch.randn(64, 3)
+    plan[:, 2] = 0.0  # a ReLU unit that was never active in training
+    norm = gathered([plan], steps=1)
+    _, std = norm.statistics()
+    assert std[2] == pytest.approx(STD_FLOOR_FRACTION * std[:2].sum().item() / 3, rel=1e-5)
+    fired = torch.tensor([[0.0, 0.0, 1.0]])
+    assert torch.isfinite(norm(fired)).all() and norm(fired)[0, 2] == pytest.approx(1.0 / std[2].item(), rel=1e-5)
+
+
+def test_statistics_survive_a_state_dict_round_trip():
+    norm = gathered([torch.randn(16, 5) * 3 + 1], steps=1)
+    copy = PlanStandardizer(5, steps=1)
+    copy.load_state_dict(norm.state_dict())
+    copy.eval()
+    plan = torch.randn(4, 5)
+    assert torch.equal(copy(plan), norm.eval()(plan)) and not copy.gathering
+
+
+def test_needs_a_gathering_step():
+    with pytest.raises(ValueError, match="at least one training batch"):
+        PlanStandardizer(4, steps=0)
