@@ -71,3 +71,13 @@ def test_statistics_survive_a_state_dict_round_trip():
 def test_needs_a_gathering_step():
     with pytest.raises(ValueError, match="at least one training batch"):
         PlanStandardizer(4, steps=0)
+
+
+def test_a_bf16_plan_is_standardised_in_float32_and_keeps_its_dtype():
+    torch.manual_seed(0)
+    plan = torch.randn(32, 4) * 0.05 + 40.0  # large common offset, small spread: bf16 arithmetic would lose it
+    norm = gathered([plan], steps=1)
+    out = norm.eval()(plan.bfloat16())
+    assert out.dtype == torch.bfloat16
+    expected = norm(plan.bfloat16().float())
+    assert torch.allclose(out.float(), expected, atol=0.02)

@@ -44,7 +44,9 @@ class PlanStandardizer(nn.Module):
         if float(self.count) == 0:
             return plan  # never trained: nothing known yet, so leave the plan as it is
         mean, std = self.statistics()
-        return (plan - mean.to(plan.dtype)) / std.to(plan.dtype)
+        # In float32: under bf16 autocast the plan comes as bf16, whose ~3 significant digits would
+        # lose much of a difference between two numbers of the plan's size.
+        return ((plan.float() - mean) / std).to(plan.dtype)
 
     def statistics(self) -> tuple[Tensor, Tensor]:
         """Per-dimension mean and floored std (float32) of the plans seen so far."""
