@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 
 import pytest
@@ -536,7 +537,7 @@ def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_
 
 
 def test_a_standardised_plan_is_gathered_in_training_saved_and_used_at_inference(
-    robot_demos_root, planner_checkpoint, prompts_root, tmp_path
+    robot_demos_root, planner_checkpoint, prompts_root, tmp_path, caplog
 ):
     torch.manual_seed(0)
     policy = tiny_controller_policy(
@@ -544,6 +545,7 @@ def test_a_standardised_plan_is_gathered_in_training_saved_and_used_at_inference
         plan_normalization="standard", plan_stats_steps=2,
     )
     batches = [training_batch(policy, robot_demos_root, batch_size=4, seed=s) for s in (1, 2, 3)]
+    policy.save_pretrained(tmp_path / "before_training")  # no statistics gathered yet
     optimizer = torch.optim.Adam(policy.get_optim_params(), lr=1e-3)
     for batch in batches:
         policy.train()
@@ -564,6 +566,9 @@ def test_a_standardised_plan_is_gathered_in_training_saved_and_used_at_inference
         assert torch.allclose(policy._conditioning(current, current, effector), (raw - mean) / std, atol=1e-5)
 
     policy.eval()
+    with torch.no_grad():  # inference standardises with the same, now fixed, statistics
+        assert torch.allclose(policy._conditioning(current, current, effector), (raw - mean) / std, atol=1e-5)
+    assert int(norm.batches_seen) == 2
     obs = observation_from_window(batches[0])
     actions = [policy.select_action(obs) for _ in range(3)]
     policy.save_pretrained(tmp_path / "ckpt")
@@ -572,6 +577,19 @@ def test_a_standardised_plan_is_gathered_in_training_saved_and_used_at_inference
     loaded.reset()
     for expected in actions:
         assert torch.equal(loaded.select_action(obs), expected)
+    loaded.plan_normalizer = None  # the raw plan gives other actions: select_action did read the standardised one
+    loaded.reset()
+    assert not torch.allclose(loaded.select_action(obs), actions[0])
+
+    with caplog.at_level(logging.WARNING):
+        early = MimicPlayPolicy.from_pretrained(tmp_path / "before_training")
+    assert int(early.plan_normalizer.batches_seen) == 0
+    assert "cover 0 of plan_stats_steps=2" in caplog.text
+    # The option must match the checkpoint: a clear error, not a bare missing/unexpected-key list.
+    mismatched = MimicPlayConfig.from_pretrained(tmp_path / "ckpt")
+    mismatched.plan_normalization = "none"
+    with pytest.raises(ValueError, match="plan standardisation does not match"):
+        MimicPlayPolicy.from_pretrained(tmp_path / "ckpt", config=mismatched)
 
 
 def test_plan_normalization_is_checked():
@@ -579,5 +597,7 @@ def test_plan_normalization_is_checked():
         MimicPlayConfig(plan_normalization="layer")
     with pytest.raises(ValueError, match="GC-BC"):
         MimicPlayConfig(use_planner=False, plan_normalization="standard")
+    with pytest.raises(ValueError, match="plan_normalization must be one of"):
+        MimicPlayConfig(use_planner=False, plan_normalization="layer")  # the bad value first, not "GC-BC has none"
     with pytest.raises(ValueError, match="plan_stats_steps"):
         MimicPlayConfig(plan_stats_steps=0)

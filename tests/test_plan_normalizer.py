@@ -80,4 +80,45 @@ def test_a_bf16_plan_is_standardised_in_float32_and_keeps_its_dtype():
     out = norm.eval()(plan.bfloat16())
     assert out.dtype == torch.bfloat16
     expected = norm(plan.bfloat16().float())
-    assert torch.allclose(out.float(), expected, atol=0.02)
+    # bf16 keeps 8 significant bits: the only error left is the output's own rounding (< 2**-8 relative).
+    assert torch.allclose(out.float(), expected, rtol=2**-8, atol=1e-3)
+    assert (out.float() - expected).abs().max() > 0  # the output really is bf16-rounded, not float32
+
+
+def test_buffers_have_no_float64_so_the_policy_moves_to_mps():
+    norm = gathered([torch.randn(16, 5)], steps=1)
+    dtypes = {name: buffer.dtype for name, buffer in norm.named_buffers()}
+    assert dtypes == {"batches_seen": torch.long, "count": torch.long, "mean": torch.float32, "m2": torch.float32}
+
+
+def _gather_on_rank(rank: int, world: int, init_file: str, batches: list[torch.Tensor], results) -> None:
+    torch.distributed.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    try:
+        norm = gathered([batches[rank]], steps=1)
+        mean, std = norm.statistics()
+        results.put((rank, int(norm.count), mean.tolist(), std.tolist()))  # plain lists: no shared memory
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def test_under_torch_distributed_every_rank_gathers_the_moments_of_all_ranks(tmp_path):
+    torch.manual_seed(0)
+    # Two ranks with different batch sizes and very different data.
+    batches = [torch.randn(6, 3, 4) * 2.0 + 5.0, torch.randn(2, 3, 4) * 0.5 - 3.0]
+    context = torch.multiprocessing.get_context("spawn")
+    results = context.Queue()
+    processes = [
+        context.Process(target=_gather_on_rank, args=(rank, 2, str(tmp_path / "init"), batches, results))
+        for rank in range(2)
+    ]
+    for process in processes:
+        process.start()
+    gathered_by_rank = dict((r, rest) for r, *rest in (results.get(timeout=120) for _ in processes))
+    for process in processes:
+        process.join(timeout=60)
+        assert process.exitcode == 0
+    every = torch.cat([b.reshape(-1, 4) for b in batches]).double()
+    for count, mean, std in gathered_by_rank.values():
+        assert count == every.shape[0]
+        assert torch.allclose(torch.tensor(mean, dtype=torch.float64), every.mean(0), atol=1e-5)
+        assert torch.allclose(torch.tensor(std, dtype=torch.float64), every.std(0, unbiased=False), atol=1e-5)

@@ -272,11 +272,6 @@ class MimicPlayConfig(PreTrainedConfig):
                 f"observation_dropout is the fraction of training windows that see only their conditioning, in "
                 f"[0, 1) (0: off); got {self.observation_dropout}."
             )
-        if self.plan_normalization != "none" and not self.use_planner:
-            raise ValueError(
-                f"plan_normalization='{self.plan_normalization}' standardises the planner's latent plan; GC-BC "
-                "(use_planner=false) has none: leave it 'none'."
-            )
         if self.plan_stats_steps < 1:
             raise ValueError(f"plan_stats_steps must be >= 1 training batch, got {self.plan_stats_steps}.")
         if self.n_embd % self.n_head:
@@ -293,6 +288,11 @@ class MimicPlayConfig(PreTrainedConfig):
         ):
             if value not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got '{value}'.")
+        if self.plan_normalization != "none" and not self.use_planner:
+            raise ValueError(
+                f"plan_normalization='{self.plan_normalization}' standardises the planner's latent plan; GC-BC "
+                "(use_planner=false) has none: leave it 'none'."
+            )
         if (self.packed_state_indices is None) != (self.packed_effector_indices is None):
             raise ValueError(
                 "Set packed_state_indices and packed_effector_indices together (or neither: the packed "

@@ -174,7 +174,25 @@ class MimicPlayPolicy(PreTrainedPolicy):
         if path.exists() or hub_is_offline():  # a Hub id is only tried when the Hub is on
             pretrained_name_or_path = require_local_checkpoint(path, what="mimicplay (stage-2) checkpoint")
         kwargs.setdefault("strict", True)
-        return super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
+        try:
+            policy = super().from_pretrained(pretrained_name_or_path, weights_from_checkpoint=True, **kwargs)
+        except RuntimeError as err:
+            if "plan_normalizer." not in str(err):
+                raise
+            raise ValueError(
+                f"{pretrained_name_or_path}: the checkpoint's plan standardisation does not match "
+                "plan_normalization in the config (a run trained with 'none' cannot be loaded or resumed with "
+                "'standard', nor the other way round): leave --policy.plan_normalization as the run was trained, "
+                "or start a new run."
+            ) from err
+        norm = policy.plan_normalizer
+        if norm is not None and norm.gathering:
+            logger.warning(
+                "%s: its plan statistics cover %d of plan_stats_steps=%d training batches; inference uses them as "
+                "they are, and training on from here (--resume) gathers the rest.",
+                pretrained_name_or_path, int(norm.batches_seen), norm.steps,
+            )
+        return policy
 
     # ----------------------------------------------------------------------------------- modes
     def train(self, mode: bool = True) -> MimicPlayPolicy:

@@ -8,11 +8,16 @@ token parts. Like LeRobot's dataset statistics, the statistics are fixed once kn
 they are not in the dataset (the plan depends on the planner and on the sampled goals), so they
 are gathered from the first `steps` training batches and then frozen. They are buffers: saved in
 the checkpoint, restored by --resume, used as they are at inference.
+
+The buffers are float32 (Apple's MPS has no float64); each batch is merged in float64 (on the CPU
+where the device has none). Under torch.distributed every rank merges the moments of all ranks'
+batches, so the statistics are the same everywhere and cover every rank's data.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.distributed as dist
 from torch import Tensor, nn
 
 # A dimension's std is floored at this fraction of the mean std over dimensions: a ReLU unit that
@@ -30,9 +35,9 @@ class PlanStandardizer(nn.Module):
             raise ValueError(f"PlanStandardizer needs at least one training batch to gather statistics; got steps={steps}.")
         self.steps = steps
         self.register_buffer("batches_seen", torch.zeros((), dtype=torch.long))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
-        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
-        self.register_buffer("m2", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("m2", torch.zeros(dim))
 
     @property
     def gathering(self) -> bool:
@@ -41,7 +46,7 @@ class PlanStandardizer(nn.Module):
     def forward(self, plan: Tensor) -> Tensor:
         if self.training and torch.is_grad_enabled() and self.gathering:
             self._accumulate(plan.detach())
-        if float(self.count) == 0:
+        if int(self.count) == 0:
             return plan  # never trained: nothing known yet, so leave the plan as it is
         mean, std = self.statistics()
         # In float32: under bf16 autocast the plan comes as bf16, whose ~3 significant digits would
@@ -56,14 +61,23 @@ class PlanStandardizer(nn.Module):
         return self.mean.float(), torch.maximum(std, floor).clamp(min=1e-6).float()
 
     def _accumulate(self, plan: Tensor) -> None:
-        """Merge the batch's moments into the running ones (Chan et al.'s parallel update)."""
-        flat = plan.reshape(-1, plan.shape[-1]).double()
-        n = float(flat.shape[0])
-        batch_mean = flat.mean(0)
-        batch_m2 = ((flat - batch_mean) ** 2).sum(0)
-        total = self.count + n
-        delta = batch_mean - self.mean
-        self.mean += delta * (n / total)
-        self.m2 += batch_m2 + delta**2 * (self.count * n / total)
-        self.count.copy_(total)
+        """Merge the batch's moments (all ranks' under torch.distributed) into the running ones
+        (Chan et al.'s parallel update), in float64."""
+        wide = plan.device if plan.device.type != "mps" else torch.device("cpu")
+        flat = plan.reshape(-1, plan.shape[-1]).to(wide, torch.float64)
+        sums = torch.cat([flat.new_tensor([flat.shape[0]]), flat.sum(0)])  # [n, sum per dimension]
+        distributed = dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1
+        if distributed:
+            dist.all_reduce(sums)
+        n, batch_mean = sums[0], sums[1:] / sums[0]
+        batch_m2 = ((flat - batch_mean) ** 2).sum(0)  # about the (global) batch mean
+        if distributed:
+            dist.all_reduce(batch_m2)
+        count = self.count.to(wide, torch.float64)
+        mean, m2 = self.mean.to(wide, torch.float64), self.m2.to(wide, torch.float64)
+        total = count + n
+        delta = batch_mean - mean
+        self.mean.copy_(mean + delta * (n / total))
+        self.m2.copy_(m2 + batch_m2 + delta**2 * (count * n / total))
+        self.count.copy_(total.round().long())
         self.batches_seen += 1
