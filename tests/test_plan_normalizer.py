@@ -122,3 +122,33 @@ def test_under_torch_distributed_every_rank_gathers_the_moments_of_all_ranks(tmp
         assert count == every.shape[0]
         assert torch.allclose(torch.tensor(mean, dtype=torch.float64), every.mean(0), atol=1e-5)
         assert torch.allclose(torch.tensor(std, dtype=torch.float64), every.std(0, unbiased=False), atol=1e-5)
+
+
+def test_frozen_statistics_need_no_host_sync_per_call(monkeypatch):
+    """After gathering, a forward pass must not read a buffer back to the host (a GPU stall)."""
+    norm = gathered([torch.randn(4, 5, 3) for _ in range(2)], steps=2)
+    norm(torch.randn(2, 3))  # the first call after the last gathering step reads the buffers once
+
+    def no_sync(self, *args):
+        raise AssertionError("forward read a tensor back to the host")
+
+    for name in ("__int__", "__bool__", "__float__", "item"):
+        monkeypatch.setattr(torch.Tensor, name, no_sync)
+    for mode in (norm.train, norm.eval):
+        mode()
+        assert norm(torch.randn(2, 3)).shape == (2, 3)
+
+
+def test_loading_a_state_dict_refreshes_what_the_host_knows():
+    """A module that has already run (and mirrored 'no statistics yet, still gathering') must use
+    statistics loaded into it afterwards (what --resume and from_pretrained do)."""
+    trained = gathered([torch.randn(16, 4) * 3.0 + 7.0], steps=1)
+    fresh = PlanStandardizer(4, steps=1)
+    fresh.eval()
+    plan = torch.randn(8, 4) * 3.0 + 7.0
+    assert torch.equal(fresh(plan), plan)
+    assert fresh.gathering
+    fresh.load_state_dict(trained.state_dict())
+    assert not fresh.gathering
+    assert torch.allclose(fresh(plan), trained(plan))
+    assert not torch.allclose(fresh(plan), plan)

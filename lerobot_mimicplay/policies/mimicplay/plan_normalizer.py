@@ -12,6 +12,11 @@ the checkpoint, restored by --resume, used as they are at inference.
 The buffers are float32 (Apple's MPS has no float64); each batch is merged in float64 (on the CPU
 where the device has none). Under torch.distributed every rank merges the moments of all ranks'
 batches, so the statistics are the same everywhere and cover every rank's data.
+
+Once the statistics are frozen, a forward pass does not wait on the device: whether it still
+gathers and whether it has statistics are mirrored on the host (read from the buffers once, again
+after each gathering step and after a state dict is loaded), so a GPU step is not stalled by a
+`.item()` per call.
 """
 
 from __future__ import annotations
@@ -38,15 +43,24 @@ class PlanStandardizer(nn.Module):
         self.register_buffer("count", torch.zeros((), dtype=torch.long))
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("m2", torch.zeros(dim))
+        self._forget_host_mirrors()
 
     @property
     def gathering(self) -> bool:
-        return int(self.batches_seen) < self.steps
+        if self._batches_seen_on_host is None:
+            self._batches_seen_on_host = int(self.batches_seen)
+        return self._batches_seen_on_host < self.steps
+
+    @property
+    def has_statistics(self) -> bool:
+        if self._has_statistics_on_host is None:
+            self._has_statistics_on_host = bool(self.count > 0)
+        return self._has_statistics_on_host
 
     def forward(self, plan: Tensor) -> Tensor:
         if self.training and torch.is_grad_enabled() and self.gathering:
             self._accumulate(plan.detach())
-        if int(self.count) == 0:
+        if not self.has_statistics:
             return plan  # never trained: nothing known yet, so leave the plan as it is
         mean, std = self.statistics()
         # In float32: under bf16 autocast the plan comes as bf16, whose ~3 significant digits would
@@ -81,3 +95,12 @@ class PlanStandardizer(nn.Module):
         self.m2.copy_(m2 + batch_m2 + delta**2 * (count * n / total))
         self.count.copy_(total.round().long())
         self.batches_seen += 1
+        self._forget_host_mirrors()  # read again at the next call: at most `steps` syncs in all
+
+    def _forget_host_mirrors(self) -> None:
+        self._batches_seen_on_host: int | None = None
+        self._has_statistics_on_host: bool | None = None
+
+    def _load_from_state_dict(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003 (torch's signature)
+        super()._load_from_state_dict(*args, **kwargs)
+        self._forget_host_mirrors()  # the buffers were just replaced (load_state_dict, --resume)
