@@ -7,6 +7,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 PYTEST_ARGS ?=
+DEMO_ARGS ?=
 
 .PHONY: help install demo test test-slow test-all bench clean
 
@@ -31,8 +32,8 @@ $(STAMP): pyproject.toml | $(PY)
 
 install: $(STAMP)
 
-demo: install
-	$(PY) -m lerobot_mimicplay.scripts.demo
+demo: install  # make demo DEMO_ARGS=--fresh starts over
+	$(PY) -m lerobot_mimicplay.scripts.demo $(DEMO_ARGS)
 
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS); status=$$?; [ $$status -eq 5 ] && { echo "no tests collected"; exit 1; }; exit $$status

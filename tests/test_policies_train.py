@@ -198,6 +198,11 @@ def test_recipes_parse_as_lerobot_train_configs():
     # 1000; the second version stays for --stage2-recipe comparisons (docs/benchmark.md, "Recipes").
     assert (parsed["controller_cpu"].steps, parsed["controller_cpu"].policy.wrist_encoder_train_steps) == (6000, 1000)
     assert (parsed["controller_cpu_v2"].steps, parsed["controller_cpu_v2"].policy.wrist_encoder_train_steps) == (3000, None)
+    # A recipe's prompt folder must be one prompt dataset (`mimicplay-generate prompts` writes
+    # robot/ and human/ under its --root); it becomes lerobot-eval's default (docs/policies.md).
+    for stem in ("controller_paper", "controller_cpu", "controller_cpu_v2", "gcbc_paper", "gcbc_cpu"):
+        policy = parsed[stem].policy
+        assert (policy.prompt_dataset_root, policy.prompt_dataset_repo_id) == ("data/prompts/robot", "local/prompts_robot"), stem
 
 
 def test_cpu_recipe_trains_through_config_path(tmp_path, console_script, human_play_root, robot_demos_root):
