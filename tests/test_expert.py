@@ -148,9 +148,27 @@ def test_recovery_pushes_move_the_arm_while_the_recorded_action_stays_the_expert
             assert action[6] == GRIPPER_OPEN  # never while holding something
         env.step(executed)
     assert pushed >= 10
-    # The expert comes back from its pushes: a pushed demo still completes the task in order.
-    result = run_expert_episode(env, seed=7, config=ExpertConfig(perturbation_rate_hz=1.0))
+    # The recording path (what a demo stores, `on_step`) gets the expert's action while the env
+    # gets the push, and the expert comes back from its pushes: the pushed demo still succeeds.
+    recorded, sent = [], []
+    step = env.step
+
+    def sending(action):
+        sent.append(np.array(action))
+        return step(action)
+
+    env.step = sending
+    try:
+        result = run_expert_episode(env, seed=7, config=ExpertConfig(perturbation_rate_hz=1.0),
+                                    on_step=lambda obs, action, info: recorded.append(np.array(action)))
+    finally:
+        del env.step  # the instance attribute goes; the class's step is back
     assert result["is_success"], result["completed_subgoals"]
+    assert len(recorded) == len(sent) == result["num_steps"]
+    differs = [i for i, (r, e) in enumerate(zip(recorded, sent)) if not np.array_equal(r, e)]
+    assert len(differs) >= 5
+    for i in differs:
+        assert np.allclose(sent[i][3:], recorded[i][3:]) and np.linalg.norm(sent[i][:3]) == pytest.approx(0.3)
 
 
 def test_without_pushes_nothing_changes_and_bad_push_settings_are_refused(envs):

@@ -68,8 +68,9 @@ def test_study_results_write_puts_kitchen_png_beside_json_and_md(tmp_path):
 
 
 def test_study_results_without_matplotlib_writes_json_md_and_warns(tmp_path, monkeypatch, caplog):
-    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
-        monkeypatch.setitem(sys.modules, name, None)  # import of these now fails
+    # Whether or not an earlier test imported it: every `import matplotlib...` now fails.
+    for name in {"matplotlib", *(m for m in sys.modules if m.startswith("matplotlib."))}:
+        monkeypatch.setitem(sys.modules, name, None)
     with caplog.at_level(logging.WARNING):
         _results(tmp_path / "kitchen.json").write(META)
     assert (tmp_path / "kitchen.json").is_file() and (tmp_path / "kitchen.md").is_file()
@@ -346,10 +347,11 @@ def test_frame_format_shift_measures_video_against_the_same_frames_stored_lossle
     assert same["mean_abs_255"] == 0 and same["p99_abs_255"] == 0
 
     decoders = shift.decoder_agreement(video_root, [OBS_IMAGE_LEFT, OBS_IMAGE_RIGHT], index)
-    if torchcodec_loads():  # both decode the same AV1 stream to the same pixels
-        assert decoders == {OBS_IMAGE_LEFT: 0.0, OBS_IMAGE_RIGHT: 0.0}
-    else:
+    if not torchcodec_loads():
         assert decoders["torchcodec"].startswith("unavailable")
+        pytest.skip("torchcodec cannot load FFmpeg's shared libraries here (tools/ensure_ffmpeg.sh): "
+                    "the PyAV-against-torchcodec pixel check did not run")
+    assert decoders == {OBS_IMAGE_LEFT: 0.0, OBS_IMAGE_RIGHT: 0.0}  # both decode the same AV1 stream alike
 
     planner = shift.planner_shift(planner_checkpoint, lossless, video, index, horizon=4)
     assert planner["feature_shift"] > 0 and planner["plan_shift"] > 0 and planner["feature_motion_1_steps"] > 0

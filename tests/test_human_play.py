@@ -252,7 +252,7 @@ def test_play_covers_subgoal_orders_no_trained_task_has(physics_scene):
     assert record["activities"][-1]["end_frame"] == 60 * 20
 
 
-def test_the_hand_looks_unlike_the_robot_and_its_marker_is_where_calibration_says():
+def test_the_hand_is_skin_coloured_and_its_green_marker_is_where_calibration_says():
     from lerobot_mimicplay.datagen.human_hand import MARKER_RGBA, SKIN_RGBA
     from lerobot_mimicplay.datagen.human_primitives import front_grasp_rot
     from lerobot_mimicplay.datagen.human_scene import HumanPlayScene

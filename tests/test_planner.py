@@ -82,29 +82,36 @@ def test_dataset_frames_match_the_lerobot_loader(tmp_path, use_videos):
 
 # ---------------------------------------------------------------------------------- the policy
 def test_forward_reads_the_right_trajectory_target(human_play_root, monkeypatch):
+    """The target the loss scores is the effector position of frames index + k * stride (k = 1..N),
+    held at the episode's last frame, read here straight from the stored rows."""
+    from lerobot_mimicplay.policies.mimicplay_planner import modeling_mimicplay_planner as planner_module
+
     torch.manual_seed(0)
     policy = tiny_planner_policy(human_play_root)
     batch = training_batch(policy, human_play_root, batch_size=4)
     captured = {}
-    original = policy.planner.trajectory_distribution
+    scored = planner_module.mixture_log_prob
 
-    def spy(plan, effector):
-        captured["plan"] = plan
-        return original(plan, effector)
+    def spy(params, target, *args, **kwargs):
+        captured["target"] = target.detach().clone()
+        return scored(params, target, *args, **kwargs)
 
-    monkeypatch.setattr(policy.planner, "trajectory_distribution", spy)
+    monkeypatch.setattr(planner_module, "mixture_log_prob", spy)
     loss, info = policy(batch)
     assert loss.ndim == 0 and torch.isfinite(loss)
-    assert captured["plan"].shape == (4, TINY_PLANNER["mlp_hidden_dims"][-1])
     assert set(info) == {"trajectory_loss", "kl", "valid_fraction"} and info["kl"] == 0.0
 
-    frames = policy._training_frames()
-    _, end = frames.episode_bounds(batch["episode_index"])
-    idx, inside = future_indices(batch["index"], end, TINY_PLANNER["trajectory_points"], 1)
-    raw = np.stack(
-        [frames.dataset.hf_dataset[int(i)][OBS_EFFECTOR_POSITION].numpy() for i in idx.flatten().tolist()]
-    ).reshape(4, -1, 3)
-    torch.testing.assert_close(frames.lowdim(OBS_EFFECTOR_POSITION, idx), torch.from_numpy(raw))
+    cfg = policy.config
+    rows = policy._training_frames().dataset.hf_dataset
+    row_of = {int(i): r for r, i in enumerate(rows["index"])}
+    episode_of = {int(i): int(e) for i, e in zip(rows["index"], rows["episode_index"])}
+    expected = []
+    for index in batch["index"].reshape(-1).tolist():
+        last = max(i for i, e in episode_of.items() if e == episode_of[int(index)])
+        future = [min(int(index) + k * cfg.trajectory_stride, last) for k in range(1, cfg.trajectory_points + 1)]
+        expected.append(np.concatenate([rows[row_of[j]][OBS_EFFECTOR_POSITION].numpy() for j in future]))
+    assert captured["target"].shape == (4, 3 * cfg.trajectory_points)
+    torch.testing.assert_close(captured["target"], torch.from_numpy(np.stack(expected)))
 
 
 def test_invalid_effector_frames_are_not_targets(human_play_root):
@@ -137,11 +144,32 @@ def test_invalid_effector_frames_are_not_targets(human_play_root):
     assert abs(loss_c.item() - loss_a.item()) > 1e-3
 
 
-def test_kl_term_reads_robot_frames(human_play_root, robot_demos_root):
+def test_kl_term_reads_robot_frames(human_play_root, robot_demos_root, monkeypatch):
+    """The KL's second domain is `kl_batch_size` frames of every view from the robot dataset, and
+    what those frames show changes the KL."""
+    from pathlib import Path
+
     torch.manual_seed(0)
     policy = tiny_planner_policy(human_play_root, kl_weight=10.0, kl_robot_dataset_root=str(robot_demos_root), kl_batch_size=6)
     batch = training_batch(policy, human_play_root, batch_size=4)
+    source = policy._kl_source()
+    assert Path(source.root).resolve() == Path(robot_demos_root).resolve()
+    read, blank = [], {"on": False}
+    robot_images = source.images
+
+    def spy(key, index):
+        read.append((key, len(index)))
+        images = robot_images(key, index)
+        return torch.zeros_like(images) if blank["on"] else images
+
+    monkeypatch.setattr(source, "images", spy)
+    torch.manual_seed(1)
     loss, info = policy(batch)
+    assert sorted(read) == sorted((key, 6) for key in policy.config.image_keys)
+    blank["on"] = True
+    torch.manual_seed(1)
+    _, blanked = policy(batch)
+    assert abs(blanked["kl"] - info["kl"]) > 1e-4 * max(info["kl"], 1e-6)
     assert info["kl"] > 0.0
     assert loss.item() == pytest.approx(info["trajectory_loss"] + 10.0 * info["kl"], rel=1e-4)
     loss.backward()
@@ -156,7 +184,8 @@ def test_kl_without_robot_dataset_is_a_clear_error(human_play_root):
 
 
 def test_zero_percent_human_is_the_same_policy_on_robot_data(robot_demos_root):
-    """Pointed at robot demos (no KL dataset needed: both domains are robot), the planner trains."""
+    """Pointed at robot demos (no KL dataset needed: both domains are robot), the planner's loss is
+    finite and its KL term is off."""
     torch.manual_seed(0)
     policy = tiny_planner_policy(robot_demos_root, kl_weight=1000.0)
     batch = training_batch(policy, robot_demos_root, batch_size=4)

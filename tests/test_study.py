@@ -659,10 +659,18 @@ def test_ctrl_c_ends_the_runner_with_a_resume_hint_not_a_traceback(tmp_path, mon
 def test_a_step_marker_records_its_wall_time_machine_and_whether_it_resumed(tmp_path, monkeypatch):
     runner = load_runner()
     step = study.Step("controller", ["true"], tmp_path / "out" / "STUDY_DONE", tmp_path / "out", resumable=True)
-    monkeypatch.setattr(runner, "execute", lambda command, log, deadline=None: 0)
-    runner.run(step, tmp_path / "logs", dry_run=False, commit="abc", machine={"machine": "m", "resnet18_img_s": 119.0})
+    clock = [1000.0]
+
+    def training_that_takes_42_5_s(command, log, deadline=None):
+        clock[0] += 42.5
+        return 0
+
+    monkeypatch.setattr(runner, "execute", training_that_takes_42_5_s)
+    with monkeypatch.context() as patch:  # the runner's clock, for this run only
+        patch.setattr(runner.time, "monotonic", lambda: clock[0])
+        runner.run(step, tmp_path / "logs", dry_run=False, commit="abc", machine={"machine": "m", "resnet18_img_s": 119.0})
     record = provenance.read_marker(step.marker)
-    assert record["git_commit"] == "abc" and record["resumed"] is False and 0 <= record["wall_s"] < 60
+    assert record["git_commit"] == "abc" and record["resumed"] is False and record["wall_s"] == pytest.approx(42.5)
     assert record["machine"] == "m"
     assert runner.step_wall_times([step]) == {"controller": {
         "wall_s": record["wall_s"], "resumed": False, "resnet18_img_s": 119.0,
@@ -740,8 +748,12 @@ def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_
 
     runner = load_runner()
     pid_file = tmp_path / "pid"
+    interrupted_file = tmp_path / "interrupted"
     fake_train = tmp_path / "fake-lerobot-train"  # a training that resumes and runs on: it records its pid
-    fake_train.write_text(f"#!{sys.executable}\nimport os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\ntime.sleep(120)\n")
+    fake_train.write_text(
+        f"#!{sys.executable}\nimport os, time\nopen({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+        f"try:\n    time.sleep(120)\nexcept KeyboardInterrupt:\n    open({str(interrupted_file)!r}, 'w').write('SIGINT')\n    raise\n"
+    )
     fake_train.chmod(0o755)
     monkeypatch.setattr(study, "script", lambda name: str(fake_train))
     out = tmp_path / "planner"
@@ -749,7 +761,6 @@ def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_
     checkpoint.parent.mkdir(parents=True)
     checkpoint.write_text("{}")
     step = study.Step("planner", ["unused"], out / "STUDY_DONE", out, resumable=True)
-    started = time.monotonic()
     # SIGINT ignored, as in a runner started with `&` from a script: the step must still get it
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -757,7 +768,8 @@ def test_a_step_still_running_at_the_deadline_is_interrupted_and_its_checkpoint_
             runner.run(step, tmp_path / "logs", dry_run=False, deadline=time.monotonic() + 2.0)
     finally:
         signal.signal(signal.SIGINT, previous)
-    assert time.monotonic() - started < 30  # interrupted at once, not killed after GRACE_S (60 s)
+    # Ctrl-C reached the training (its KeyboardInterrupt ran), so it was not killed after GRACE_S.
+    assert interrupted_file.read_text() == "SIGINT"
     pid = int(pid_file.read_text())
     assert not Path(f"/proc/{pid}").exists()  # reaped, not left running
     assert checkpoint.exists() and not step.marker.exists()  # nothing cleared, nothing marked done

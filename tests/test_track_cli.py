@@ -126,10 +126,11 @@ def test_missing_model_file_is_refused(footage, tmp_path, capsys):
     assert not (tmp_path / "a").exists()
 
 
-def test_no_hand_anywhere_is_explained_and_leaves_no_dataset(footage, tmp_path, capsys):
+def test_no_hand_anywhere_is_explained_and_leaves_no_episode(footage, tmp_path, capsys):
     assert _run(_args(footage, tmp_path / "a", "--marker-colour", "magenta")) == 2
     err = capsys.readouterr().err
     assert "No frame had the hand in both views" in err and "--marker-colour" in err
+    assert not list((tmp_path / "a").rglob("*.parquet")) and not list((tmp_path / "a").rglob("*.mp4"))  # no episode written
     # The empty dataset left behind is replaced by the next run, with other settings.
     assert _run(_args(footage, tmp_path / "a", "--no-overlay")) == 0
 

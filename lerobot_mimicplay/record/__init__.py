@@ -7,7 +7,7 @@ Registered names (the config modules are listed in `lerobot_mimicplay.plugin._CO
 - robot `mimicplay_stereo_rig`: the two calibrated third-person cameras, no actuators;
 - teleoperator `mimicplay_hand_tracker`: tracks the hand in the rig's latest image pair; its action is
   the 3D hand point (x, y, z, valid, confidence);
-- robot `mimicplay_kitchen`: the sim kitchen env as a LeRobot robot;
+- robot `mimicplay_kitchen_sim`: the sim kitchen env as a LeRobot robot;
 - teleoperator `mimicplay_kitchen_expert`: the scripted expert, acting on that robot's env.
 
 `lerobot-record` builds its dataset from the robot's observation and action features, so its output
