@@ -95,7 +95,7 @@ class PlanStandardizer(nn.Module):
         self.m2.copy_(m2 + batch_m2 + delta**2 * (count * n / total))
         self.count.copy_(total.round().long())
         self.batches_seen += 1
-        self._forget_host_mirrors()  # read again at the next call: at most `steps` syncs in all
+        self._forget_host_mirrors()  # read again at the next call: syncs only while gathering, none after
 
     def _forget_host_mirrors(self) -> None:
         self._batches_seen_on_host: int | None = None
