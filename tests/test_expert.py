@@ -133,7 +133,7 @@ def test_demos_are_reproducible_per_seed_and_differ_across_seeds(envs):
     assert np.all(np.abs(first) <= 1.0)
 
 
-def test_recovery_pushes_move_the_arm_while_the_recorded_action_stays_the_experts(envs):
+def test_recovery_pushes_move_the_arm_while_the_recorded_action_stays_the_experts(envs, monkeypatch):
     env = envs["task_2"]
     env.reset(seed=3)
     expert = ScriptedExpert(env, seed=3, config=ExpertConfig(perturbation_rate_hz=2.0))
@@ -157,12 +157,9 @@ def test_recovery_pushes_move_the_arm_while_the_recorded_action_stays_the_expert
         sent.append(np.array(action))
         return step(action)
 
-    env.step = sending
-    try:
-        result = run_expert_episode(env, seed=7, config=ExpertConfig(perturbation_rate_hz=1.0),
-                                    on_step=lambda obs, action, info: recorded.append(np.array(action)))
-    finally:
-        del env.step  # the instance attribute goes; the class's step is back
+    monkeypatch.setattr(env, "step", sending)
+    result = run_expert_episode(env, seed=7, config=ExpertConfig(perturbation_rate_hz=1.0),
+                                on_step=lambda obs, action, info: recorded.append(np.array(action)))
     assert result["is_success"], result["completed_subgoals"]
     assert len(recorded) == len(sent) == result["num_steps"]
     differs = [i for i, (r, e) in enumerate(zip(recorded, sent)) if not np.array_equal(r, e)]
