@@ -123,6 +123,20 @@ def test_each_env_follows_the_prompt_of_its_task_and_replans_every_step(policy, 
         torch.testing.assert_close(calls[-1][env], expected, rtol=1e-4, atol=1e-4)
 
 
+def test_a_camera_frame_of_another_size_is_refused_with_the_size_to_resize_to(policy, robot_demos_root):
+    obs = observation_from_window(training_batch(policy, robot_demos_root, batch_size=1, seed=0))
+    obs["task"] = ["task_1"]
+    height, width = obs[OBS_IMAGE_LEFT].shape[-2:]
+    policy.select_action(obs)  # the training size runs
+    obs[OBS_IMAGE_LEFT] = torch.nn.functional.interpolate(obs[OBS_IMAGE_LEFT], size=(2 * height, 3 * width))
+    with pytest.raises(ValueError, match=rf"'{OBS_IMAGE_LEFT}' is 3x{2 * height}x{3 * width}.*trained on 3x{height}x{width}.*"
+                       rf"--env.observation_height={height} --env.observation_width={width}"):
+        policy.select_action(obs)
+    del obs[OBS_IMAGE_LEFT]
+    with pytest.raises(ValueError, match=rf"needs the camera frame '{OBS_IMAGE_LEFT}'"):
+        policy.select_action(obs)
+
+
 def test_prompt_time_scale_matches_tasks_like_the_library():
     lengths = {"Open the Microwave": 300.0, "task_2": 600.0}
     assert prompt_time_scale(["open the  microwave"], 100, lengths) == pytest.approx(1 / 3)

@@ -43,9 +43,10 @@ def test_cells_chain_planner_controller_eval(tmp_path):
         # One lerobot-eval per task, each in its own folder, so a stopped evaluation keeps finished tasks.
         assert f"--env.task={task} " in evaluation and step.output_dir == eval_dir / task
         assert f"--env.episode_log_dir={eval_dir / task / 'episodes'}" in evaluation and "prompts/robot" in evaluation
-        assert "--eval.batch_size=2 --eval.use_async_envs=true" in evaluation  # 20 episodes: two envs
+        assert "--eval.batch_size=4 --eval.use_async_envs=true" in evaluation  # 20 episodes: four envs
         assert "--seed=101000" in evaluation  # every task starts from the seed's evaluation seed
     assert study.eval_parallelism(3) == ["--eval.batch_size=1"]
+    assert study.eval_parallelism(10) == ["--eval.batch_size=2", "--eval.use_async_envs=true"]
 
     human = study.cell_steps(settings, study.METHODS["mimicplay_human_prompt"], seed=1)
     assert [s.name for s in human] == evals  # evaluates mimicplay's controller, trains nothing

@@ -164,13 +164,19 @@ def train_step(settings: StudySettings, name: str, config: str, dataset: str, ou
     return Step(name, command, output_dir / "STUDY_DONE", output_dir, resumable=True)
 
 
+EVAL_ENVS = (4, 2)  # async env counts tried in this order; the first that divides the episodes is used
+
+
 def eval_parallelism(n_episodes: int) -> list[str]:
-    """Two envs in subprocesses when the episodes split evenly: 3.3x the env-steps/s of one env in
-    the policy's process on 2 cores, where the renderer and torch's spinning OpenMP threads compete
-    (`python benchmarks/bench_eval.py`, docs/benchmark.md "Compute budget")."""
-    if n_episodes % 2:
-        return ["--eval.batch_size=1"]
-    return ["--eval.batch_size=2", "--eval.use_async_envs=true"]
+    """Envs in subprocesses, as many as `EVAL_ENVS` allows for the episode count. On 2 cores two
+    async envs gave 3.3x the env-steps/s of one env in the policy's process (the renderer and
+    torch's spinning OpenMP threads compete there), and four gave 1.34x two (the policy's batch of
+    4 costs less per image; ten were no faster); `python benchmarks/bench_eval.py`, docs/benchmark.md
+    "Compute budget". The episodes and their env seeds are the same whatever the count."""
+    for envs in EVAL_ENVS:
+        if n_episodes % envs == 0:
+            return [f"--eval.batch_size={envs}", "--eval.use_async_envs=true"]
+    return ["--eval.batch_size=1"]
 
 
 def cell_eval_dir(settings: StudySettings, method: Method, seed: int) -> Path:

@@ -682,6 +682,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
                 f"layout in the '{SPLIT_PACKED_STATE_STEP}' entry of policy_preprocessor.json (state_indices, "
                 "effector_indices) and in config.json alike."
             )
+        self._check_frame_sizes(batch)
         effector = batch[cfg.effector_key]
         goal_rows = []
         for env, task in enumerate(tasks):
@@ -713,6 +714,27 @@ class MimicPlayPolicy(PreTrainedPolicy):
         if cfg.action_selection == "sampled_mode":
             return mixture_sampled_mode_mean(params)
         return mixture_most_likely_mean(params)
+
+    def _check_frame_sizes(self, batch: dict[str, Any]) -> None:
+        """Refuse camera frames of another size than the training frames. The encoders are fully
+        convolutional with a spatial softmax, so a 480x640 frame would run and give features the
+        controller never saw (silently wrong actions), not an error."""
+        for key in (*self.conditioning_keys, self.config.wrist_image_key):
+            if key not in batch:
+                raise ValueError(
+                    f"mimicplay needs the camera frame '{key}' in the observation; it got {sorted(k for k in batch if k.startswith('observation.'))}."
+                )
+            expected = tuple(self.config.input_features[key].shape)
+            got = tuple(batch[key].shape[1:])
+            if got != expected:
+                height, width = expected[-2:]
+                raise ValueError(
+                    f"'{key}' is {'x'.join(map(str, got))} (channels x height x width), but this policy was trained on "
+                    f"{'x'.join(map(str, expected))} frames: resize the camera's frames to {height}x{width} before the "
+                    f"policy (lerobot-eval: --env.observation_height={height} --env.observation_width={width}; a real "
+                    f"joint-space robot: mimicplay_ee_bridge's --robot.image_size='[{height}, {width}]'; other robots: "
+                    "the camera's width and height in the robot config)."
+                )
 
     @torch.no_grad()
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
