@@ -122,6 +122,34 @@ def test_a_lagging_servo_still_moves_at_the_commanded_speed(tmp_path, model):
     assert path[-1][0] - start[0] == pytest.approx(0.09, abs=5e-3)  # about one step behind the target
 
 
+def test_a_redundant_arm_keeps_its_posture_over_repeated_tcp_circles(tmp_path, model):
+    """Least squares is not cyclic: without the pull towards the rest posture the seven joints drift
+    with every circle (a joint 25 degrees off after three, measured; 0.5 with the pull), while the
+    TCP follows the circle either way (0.03 mm)."""
+    scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
+    drift, tracking = {}, {}
+    for gain in (0.0, 0.1):
+        folder = tmp_path / f"gain{gain}"
+        folder.mkdir()
+        bridge = _bridge(folder, model, {"action": scales}, rest_gain=gain)
+        start_joints = bridge.inner.joints.copy()
+        start, _ = _tcp(bridge)
+        errors = []
+        for _ in range(3):
+            for k in range(60):  # a 3-cm circle in the horizontal plane, 60 steps of ~3 mm
+                a0, a1 = 2 * np.pi * k / 60, 2 * np.pi * (k + 1) / 60
+                delta = 0.03 * np.array([np.sin(a1) - np.sin(a0), np.cos(a0) - np.cos(a1), 0.0])
+                bridge.send_action(_action(dx=delta[0] / 0.01, dy=delta[1] / 0.01))
+                errors.append(np.linalg.norm(_tcp(bridge)[0] - start - 0.03 * np.array([np.sin(a1), 1 - np.cos(a1), 0.0])))
+        drift[gain] = np.abs(bridge.inner.joints - start_joints).max()
+        tracking[gain] = max(errors)
+    assert drift[0.0] > 15.0  # degrees: the drift is real
+    assert drift[0.1] < 3.0
+    assert tracking[0.1] < 2e-3 and tracking[0.0] < 2e-3  # the TCP's path is the same (metres)
+    with pytest.raises(Exception, match="rest_joints has 3 values"):
+        _bridge(tmp_path, model, rest_joints=[0.0, 0.0, 0.0])
+
+
 def test_a_blocked_arm_does_not_wind_the_target_up(tmp_path, model):
     """Pushing against an obstacle: the joints do not follow, and the target stays within max_lead_m
     and max_lead_rad of the measured pose."""

@@ -110,6 +110,7 @@ class MimicPlayEEBridge(Robot):
         self._world_from_model, self._model_from_world = world_from_robot, np.linalg.inv(world_from_robot)
         self._reset_target()
         self._warned_at = -np.inf
+        self._rest: np.ndarray | None = None  # the rest posture (driver units), set at connect
 
     # ---- features -----------------------------------------------------------------------------------
     def _check_inner_features(self) -> None:
@@ -168,6 +169,18 @@ class MimicPlayEEBridge(Robot):
             raise BridgeError(f"{self}: the readings {names} are outside the model's joint limits: the layout's units, "
                               "tcp.kinematics.directions or zeros_rad do not match this driver (check a known posture "
                               "against the model). Nothing was sent.")
+        self._rest = joints.copy() if self.config.rest_joints is None else self._checked_rest(self.config.rest_joints)
+
+    def _checked_rest(self, rest: list[float]) -> np.ndarray:
+        """`rest_joints` as an array, refused if it does not fit the layout's joints and the model's limits."""
+        if len(rest) != len(self.joint_names):
+            raise BridgeError(f"{self}: rest_joints has {len(rest)} values; the layout's tcp.kinematics has "
+                              f"{len(self.joint_names)} joints {self.joint_names}.")
+        outside = self.kinematics.out_of_limits(np.asarray(rest, dtype=float), tolerance=0.0)
+        if outside:
+            raise BridgeError(f"{self}: rest_joints {[self.joint_names[i] for i in outside]} are outside the model's "
+                              "joint limits (the driver's units, as the readings).")
+        return np.asarray(rest, dtype=float)
 
     def _reset_target(self) -> None:
         self._target_position: np.ndarray | None = None
@@ -258,7 +271,8 @@ class MimicPlayEEBridge(Robot):
         model_position, model_rotation = self._world_to_model(target, rotation)
         joints = self.kinematics.solve(last["joints"], model_position, model_rotation, iterations=self.config.ik_iterations,
                                        damping=self.config.ik_damping, orientation_weight=self.config.ik_orientation_weight,
-                                       max_step=self.config.max_joint_step_rad)
+                                       max_step=self.config.max_joint_step_rad, rest=self._rest,
+                                       rest_gain=self.config.rest_gain)
         position_error, rotation_error = self.kinematics.residual
         self._target_rotation = rotation
         if rotation_error > UNREACHED_ROTATION_RAD:

@@ -126,7 +126,8 @@ class MujocoKinematics:
 
     def solve(self, joint_positions: np.ndarray, target_position: np.ndarray, target_rotation: np.ndarray, *,
               iterations: int = 20, damping: float = 1e-4, orientation_weight: float = 0.1,
-              tolerance_m: float = 1e-4, tolerance_rad: float = 1e-4, max_step: float | None = None) -> np.ndarray:
+              tolerance_m: float = 1e-4, tolerance_rad: float = 1e-4, max_step: float | None = None,
+              rest: np.ndarray | None = None, rest_gain: float = 0.0) -> np.ndarray:
         """Joints (configured units) near `joint_positions` that put the frame at the target pose (model
         frame; rotation as a 3x3 matrix), by damped least squares within the joint limits. No joint
         moves more than `max_step` (radians or metres) from where it started; `self.residual` is the
@@ -134,6 +135,13 @@ class MujocoKinematics:
 
         `orientation_weight` is metres per radian in the error: a robot with fewer than six joints
         cannot meet both, and position is what the planner's trajectory is about.
+
+        `rest` (configured units) with `rest_gain` in (0, 1]: first move that fraction of the way
+        towards the rest posture within the null space of the frame's Jacobian (joint motion that
+        does not move the frame, to first order), then solve. A redundant arm (seven joints for a
+        six-dimensional pose) otherwise drifts, since least squares is not cyclic: on the sim Franka
+        three 3-cm circles of the TCP left a joint 25 degrees from where it began, 0.5 with a gain of
+        0.1 (tests/test_ee_bridge.py).
         """
         mujoco = _mujoco()
         start = np.asarray(joint_positions, dtype=np.float64).reshape(-1) * self._scale + self._zero
@@ -147,18 +155,30 @@ class MujocoKinematics:
         jacp, jacr = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
         kind, index = self._frame
         weights = np.array([1.0, 1.0, 1.0, orientation_weight, orientation_weight, orientation_weight])
-        for _ in range(iterations):
-            position, rotation = self._pose_at(q)
+
+        def jacobian_at(q_model: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            """The frame's pose and weighted Jacobian (6, joints) at `q_model`."""
+            position, rotation = self._pose_at(q_model)
             mujoco.mj_comPos(self.model, self.data)  # the Jacobians need it
-            rotation_error = self._rotation_error(target_rotation, rotation)
-            error = np.concatenate([target_position - position, rotation_error]) * weights
-            if np.linalg.norm(error[:3]) < tolerance_m and np.linalg.norm(rotation_error) < tolerance_rad:
-                break
             if kind == "site":
                 mujoco.mj_jacSite(self.model, self.data, jacp, jacr, index)
             else:
                 mujoco.mj_jacBody(self.model, self.data, jacp, jacr, index)
-            jacobian = np.vstack([jacp, jacr])[:, self._dof_adr] * weights[:, None]
+            return position, rotation, np.vstack([jacp, jacr])[:, self._dof_adr] * weights[:, None]
+
+        if rest is not None and rest_gain > 0.0:
+            rest_model = np.asarray(rest, dtype=np.float64).reshape(-1) * self._scale + self._zero
+            _, _, jacobian = jacobian_at(q)
+            pull = rest_gain * (rest_model - q)
+            # Remove the part of the pull the frame would feel: pull - J+ J pull (damped J+).
+            pull -= jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * np.eye(6), jacobian @ pull)
+            q = np.clip(q + pull, low, high)
+        for _ in range(iterations):
+            position, rotation, jacobian = jacobian_at(q)
+            rotation_error = self._rotation_error(target_rotation, rotation)
+            error = np.concatenate([target_position - position, rotation_error]) * weights
+            if np.linalg.norm(error[:3]) < tolerance_m and np.linalg.norm(rotation_error) < tolerance_rad:
+                break
             q = np.clip(q + self._step(jacobian, error, q, damping, low, high), low, high)
         position, rotation = self._pose_at(q)
         self.residual = (float(np.linalg.norm(target_position - position)),
