@@ -35,4 +35,4 @@ lerobot-train --config_path=configs/policy/controller_cpu.json \
 #        --robot.inner='{"type": "so101_follower", "port": "/dev/ttyACM0", "cameras": {...}}' \
 #        --robot.image_size='[84, 84]' \
 #        --policy.path=outputs/my_controller/checkpoints/last/pretrained_model --task="open the drawer" \
-#        --duration=60 --fps=30 --strategy.type=base --return_to_initial_position=false
+#        --duration=60 --fps=30 --strategy.type=base

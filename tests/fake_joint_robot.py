@@ -122,11 +122,13 @@ class FakeJointFranka(Robot):
         self.sent.append(dict(action))
         target = np.array([action[n] for n in JOINTS], dtype=float)
         self.joints = self.joints + self.config.servo_fraction * (target - self.joints)
+        self.farthest = max(getattr(self, "farthest", 0.0), float(np.abs(self.joints - self.config.start_degrees).max()))
         self.gripper = float(np.clip(action[GRIPPER], 0.0, 100.0))
         if self.config.extra_actuator:
             self.led = float(action["led.pos"])
         return action
 
     def disconnect(self) -> None:
-        print(f"fake_joint_franka: {len(self.sent)} actions applied; joints {np.round(self.joints, 2).tolist()}", flush=True)
+        print(f"fake_joint_franka: {len(self.sent)} actions applied; joints {np.round(self.joints, 4).tolist()}; "
+              f"farthest from the start {getattr(self, 'farthest', 0.0):.4f} deg", flush=True)
         self.connected = False

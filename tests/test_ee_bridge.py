@@ -207,9 +207,51 @@ def test_bad_setups_and_actions_are_refused_before_the_robot_moves(tmp_path, mod
     bridge.inner.joints[2] = home_degrees()[2]
     with pytest.raises(ValueError, match="non-finite action.*nothing was sent"):
         bridge.send_action(_action(dy=float("nan")))
-    with pytest.raises(ValueError, match="return_to_initial_position=false"):
+    with pytest.raises(ValueError, match="or a pose target.*DAgger"):  # a teleoperator's joint targets
         bridge.send_action({n: 0.0 for n in (*JOINTS, GRIPPER)})
+    pose = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}
+    with pytest.raises(ValueError, match="invalid pose target"):
+        bridge.send_action({**pose, "tcp_qw.pos": 0.0, "tcp_qx.pos": 0.0, "tcp_qy.pos": 0.0, "tcp_qz.pos": 0.0})
     assert bridge.inner.sent == []
+
+
+def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
+    """lerobot-rollout returns the arm to where it started by sending the first observation's `.pos`
+    values, interpolated linearly (quaternion components included), as actions."""
+    from types import SimpleNamespace
+
+    from lerobot.rollout.strategies.core import RolloutStrategy
+
+    scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
+    bridge = _bridge(tmp_path, model, {"world_from_robot": WORLD_FROM_BASE, "action": scales})
+    initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}
+    start, start_rotation = _tcp(bridge)
+    for _ in range(6):
+        bridge.send_action(_action(dx=1.0, dy=-0.5, drz=1.0, gripper=-1.0))
+    moved, moved_rotation = _tcp(bridge)
+    assert np.linalg.norm(moved - start) > 0.05 and bridge.inner.gripper < 1.0
+    turns = []
+
+    def send_and_measure(action):
+        sent = bridge.send_action(action)
+        turns.append(_tcp(bridge)[1])
+        return sent
+
+    robot = SimpleNamespace(get_observation=bridge.get_observation, send_action=send_and_measure)
+    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=robot, initial_position=initial),
+                                                duration_s=0.3, fps=50)
+    back, back_rotation = _tcp(bridge)
+    # The wrist turns back along the short way: no orientation on the way is off the arc between the
+    # two (with LeRobot's linear quaternion interpolation taken as given, the sum reached 3.6 rad).
+    way = (moved_rotation * start_rotation.inv()).magnitude()
+    assert len(turns) == 15 and way > 0.5
+    assert max((r * start_rotation.inv()).magnitude() + (r * moved_rotation.inv()).magnitude() for r in turns) < way + 0.02
+    np.testing.assert_allclose(back, start, atol=1e-3)
+    assert (back_rotation * start_rotation.inv()).magnitude() < 0.01
+    assert bridge.get_observation()["gripper_opening.pos"] == pytest.approx(initial["gripper_opening.pos"], abs=1e-6)
+    # The policy's next action starts from the measured pose, not from the target before the return.
+    bridge.send_action(_action(dx=1.0))
+    np.testing.assert_allclose(_tcp(bridge)[0] - start, [0.01, 0.0, 0.0], atol=1e-3)
 
 
 URDF = """<robot name="arm">

@@ -188,12 +188,12 @@ SIM_ROBOT = ["--robot.type=mimicplay_kitchen_sim", "--robot.id=kitchen", f"--rob
 
 
 def _rollout(console_script, checkpoint, prompt_root, task: str, duration: float, cwd,
-             robot: list[str] = SIM_ROBOT) -> subprocess.CompletedProcess:
+             robot: list[str] = SIM_ROBOT, return_to_start: bool = False) -> subprocess.CompletedProcess:
     command = [
         console_script("lerobot-rollout"), *robot,
         f"--policy.path={checkpoint}", f"--policy.prompt_dataset_root={prompt_root}", "--device=cpu",
         f"--task={task}", f"--duration={duration}", "--fps=20", "--strategy.type=base",
-        "--return_to_initial_position=false", "--play_sounds=false",
+        f"--return_to_initial_position={str(return_to_start).lower()}", "--play_sounds=false",
     ]
     tests = os.path.dirname(os.path.abspath(__file__))  # fake_joint_robot, for --robot.inner_module
     env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1",
@@ -232,20 +232,29 @@ def test_lerobot_rollout_refuses_a_task_without_prompt(console_script, checkpoin
 def test_lerobot_rollout_drives_a_joint_space_robot_through_the_ee_bridge(console_script, checkpoint, human_prompt_root,
                                                                          tmp_path):
     """A driver with joints only (fake_joint_robot.py) behind `mimicplay_ee_bridge`: forward kinematics
-    gives the policy its 11 scalars, inverse kinematics turns its end-effector actions into joints."""
+    gives the policy its 11 scalars, inverse kinematics turns its end-effector actions into joints,
+    and LeRobot's return to the start pose at the end is followed."""
     import json
 
     import numpy as np
     from fake_joint_robot import export_franka_model, franka_layout, home_degrees, write_layout
 
+    from lerobot_mimicplay.record.kinematics import MujocoKinematics
+
     layout = write_layout(tmp_path, franka_layout(export_franka_model(tmp_path)))
     robot = ["--robot.type=mimicplay_ee_bridge", "--robot.id=arm", f"--robot.layout={layout}",
              '--robot.inner={"type": "fake_joint_franka"}', "--robot.inner_module=fake_joint_robot",
              f"--robot.calibration_dir={tmp_path / 'calibration'}"]
-    result = _rollout(console_script, checkpoint, human_prompt_root, TASK, duration=4, cwd=tmp_path, robot=robot)
+    result = _rollout(console_script, checkpoint, human_prompt_root, TASK, duration=4, cwd=tmp_path, robot=robot,
+                      return_to_start=True)
     log = result.stdout + result.stderr
     assert result.returncode == 0, log[-4000:]
-    assert "Captured initial robot position (11 keys)" in log
-    actions, joints = re.search(r"fake_joint_franka: (\d+) actions applied; joints (\[[^\]]*\])", log).groups()
-    assert int(actions) >= 2, log[-2000:]
-    assert np.abs(np.array(json.loads(joints)) - np.array(home_degrees())).max() > 1e-3  # the joints moved
+    assert "Captured initial robot position (11 keys)" in log and "Could not return" not in log
+    actions, joints, farthest = re.search(
+        r"fake_joint_franka: (\d+) actions applied; joints (\[[^\]]*\]); farthest from the start ([\d.]+)", log).groups()
+    assert int(actions) >= 2 + 100, log[-2000:]  # the policy's, then LeRobot's return: 150 pose targets at 50 fps
+    assert float(farthest) > 1e-3  # the joints moved
+    kinematics = MujocoKinematics(layout.parent / "franka.xml", [f"robot:panda0_joint{i}" for i in range(1, 8)],
+                                  "end_effector", units="deg")
+    back, home = kinematics.poses(np.array([json.loads(joints), home_degrees()]))[0]
+    np.testing.assert_allclose(back, home, atol=2e-3)  # the TCP is back where it started

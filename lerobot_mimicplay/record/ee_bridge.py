@@ -40,6 +40,7 @@ logger = logging.getLogger(__name__)
 
 OBSERVATION_NAMES = tuple(n + ROLLOUT_OBSERVATION_SUFFIX for n in (*STATE_NAMES, *EFFECTOR_NAMES))
 BRIDGE_ACTION_NAMES = tuple(n + ROLLOUT_ACTION_SUFFIX for n in ACTION_NAMES)
+POSE_TARGET_NAMES = tuple(n + ROLLOUT_OBSERVATION_SUFFIX for n in STATE_NAMES)  # return-to-start targets
 UNREACHED_ROTATION_RAD = 0.02  # an orientation error IK leaves beyond this is taken as unreachable
 
 
@@ -111,6 +112,8 @@ class MimicPlayEEBridge(Robot):
         self._reset_target()
         self._warned_at = -np.inf
         self._rest: np.ndarray | None = None  # the rest posture (driver units), set at connect
+        self._connect_state: np.ndarray | None = None  # the 8 state values at connect
+        self._return_from: np.ndarray | None = None  # the state where a return to it began
 
     # ---- features -----------------------------------------------------------------------------------
     def _check_inner_features(self) -> None:
@@ -170,6 +173,7 @@ class MimicPlayEEBridge(Robot):
                               "tcp.kinematics.directions or zeros_rad do not match this driver (check a known posture "
                               "against the model). Nothing was sent.")
         self._rest = joints.copy() if self.config.rest_joints is None else self._checked_rest(self.config.rest_joints)
+        self._connect_state = self._last["state"].copy()  # where LeRobot's return-to-start leads
 
     def _checked_rest(self, rest: list[float]) -> np.ndarray:
         """`rest_joints` as an array, refused if it does not fit the layout's joints and the model's limits."""
@@ -238,14 +242,21 @@ class MimicPlayEEBridge(Robot):
         return transform[:3, :3] @ position + transform[:3, 3], transform[:3, :3] @ rotation.as_matrix()
 
     def send_action(self, action: dict[str, Any]) -> dict[str, Any]:
-        from scipy.spatial.transform import Rotation
-
+        """A policy action (`dx.vel` ... `gripper.vel`), or a pose target in the observation's own
+        `.pos` names (TCP pose and gripper opening), which lerobot-rollout sends when it returns the
+        arm to where the run started (`return_to_initial_position`, episodic resets)."""
+        if any(n not in action for n in BRIDGE_ACTION_NAMES) and all(n in action for n in POSE_TARGET_NAMES):
+            return self._send_pose_target(action)
         missing = [n for n in BRIDGE_ACTION_NAMES if n not in action]
         if missing:
-            raise ValueError(f"{self} needs the action entries {list(BRIDGE_ACTION_NAMES)}; missing {missing}. lerobot-rollout "
-                             "sends `.pos` targets when returning to the start pose (pass --return_to_initial_position=false) "
-                             "and when a teleoperator takes over (DAgger corrections, episodic resets): use the base, "
-                             "sentry or highlight strategy.")
+            raise ValueError(f"{self} takes the policy's action entries {list(BRIDGE_ACTION_NAMES)}, or a pose target "
+                             f"{list(POSE_TARGET_NAMES)}; missing {missing}. A teleoperator's joint targets (DAgger "
+                             "corrections) are not taken: use the base, sentry, highlight or episodic strategy.")
+        return self._send_velocity(action)
+
+    def _send_velocity(self, action: dict[str, Any]) -> dict[str, Any]:
+        from scipy.spatial.transform import Rotation
+
         command = np.array([float(action[n]) for n in BRIDGE_ACTION_NAMES])
         if not np.isfinite(command).all():
             raise ValueError(f"{self} got a non-finite action {dict(zip(BRIDGE_ACTION_NAMES, command.tolist()))}; "
@@ -268,26 +279,82 @@ class MimicPlayEEBridge(Robot):
         rotation = Rotation.from_rotvec(command[3:6] * scales.max_rotation_rad) * self._target_rotation
         rotation = _limit_rotation(rotation, last["rotation"], self.config.max_lead_rad)
         self._target_position = target
-        model_position, model_rotation = self._world_to_model(target, rotation)
-        joints = self.kinematics.solve(last["joints"], model_position, model_rotation, iterations=self.config.ik_iterations,
-                                       damping=self.config.ik_damping, orientation_weight=self.config.ik_orientation_weight,
-                                       max_step=self.config.max_joint_step_rad, rest=self._rest,
-                                       rest_gain=self.config.rest_gain)
-        position_error, rotation_error = self.kinematics.residual
+        joints = self._solve(last, target, rotation)
         self._target_rotation = rotation
-        if rotation_error > UNREACHED_ROTATION_RAD:
+        if self.kinematics.residual[1] > UNREACHED_ROTATION_RAD:
             # The target takes the orientation the joints reach: a rotation an arm with fewer than
             # six joints cannot make would otherwise wind up and pull position off the path.
             _, reached = self.kinematics.poses(joints[None])
             self._target_rotation = Rotation.from_matrix(self._world_from_model[:3, :3] @ reached[0])
-        if position_error > 0.01 and now - self._warned_at > 5.0:
+        self._send_joints(last, joints, (command[6] + 1.0) / 2.0)
+        self._return_from = None  # a later pose target starts a new way back
+        return dict(zip(BRIDGE_ACTION_NAMES, map(float, command), strict=True))
+
+    def _send_pose_target(self, action: dict[str, Any]) -> dict[str, Any]:
+        """Joints for an absolute TCP pose (world frame, quaternion wxyz, renormalised: LeRobot
+        interpolates its components linearly) and gripper opening in metres."""
+        from scipy.spatial.transform import Rotation
+
+        values = np.array([float(action[n]) for n in POSE_TARGET_NAMES])
+        quaternion = values[3:7]
+        if not np.isfinite(values).all() or np.linalg.norm(quaternion) < 1e-6:
+            raise ValueError(f"{self} got an invalid pose target {dict(zip(POSE_TARGET_NAMES, values.tolist()))}; "
+                             "nothing was sent to the robot.")
+        last = self._last or self._read()
+        if self._return_from is None:
+            self._return_from = last["state"].copy()
+        rotation = self._return_rotation(values)
+        if rotation is None:
+            rotation = Rotation.from_quat(quaternion / np.linalg.norm(quaternion), scalar_first=True)
+        joints = self._solve(last, values[:3], rotation)
+        self._send_joints(last, joints, float(np.clip(values[7] / self.layout.gripper.open_m, 0.0, 1.0)))
+        self._target_position = None  # the policy's next action starts from the measured pose
+        return dict(zip(POSE_TARGET_NAMES, map(float, values), strict=True))
+
+    def _return_rotation(self, values: np.ndarray):
+        """The orientation of a pose target on LeRobot's way back to the pose at connect, or None.
+
+        LeRobot interpolates every `.pos` value linearly, quaternion components included. The
+        observation's quaternion has w >= 0, and for a tool pointing down w is near 0, so the two
+        ends can be nearly opposite quaternions of nearby orientations, and their midpoint a near-zero
+        quaternion of an arbitrary one (on a 0.6-rad way back of the sim Franka, the wrist's angles to
+        the two ends added up to 3.6 rad). A target on the straight line from where the return began to the pose at connect
+        gets the rotation that far along the short arc between them instead."""
+        from scipy.spatial.transform import Rotation, Slerp
+
+        start, end = self._return_from, self._connect_state
+        if start is None or end is None:
+            return None
+        way = end - start
+        length = float(way @ way)
+        if length < 1e-12:
+            return Rotation.from_quat(end[3:7], scalar_first=True)
+        fraction = float(np.clip((values - start) @ way / length, 0.0, 1.0))
+        if np.abs(values - (start + fraction * way)).max() > 1e-3:  # not LeRobot's interpolation
+            return None
+        ends = Rotation.from_quat(np.stack([start[3:7], end[3:7]]), scalar_first=True)
+        return Slerp([0.0, 1.0], ends)(fraction)
+
+    def _solve(self, last: dict[str, Any], position: np.ndarray, rotation) -> np.ndarray:
+        """Joint targets (driver units) for a TCP pose in the world frame, from the measured joints."""
+        model_position, model_rotation = self._world_to_model(position, rotation)
+        joints = self.kinematics.solve(last["joints"], model_position, model_rotation, iterations=self.config.ik_iterations,
+                                       damping=self.config.ik_damping, orientation_weight=self.config.ik_orientation_weight,
+                                       max_step=self.config.max_joint_step_rad, rest=self._rest,
+                                       rest_gain=self.config.rest_gain)
+        now = time.monotonic()
+        if self.kinematics.residual[0] > 0.01 and now - self._warned_at > 5.0:
             self._warned_at = now
             logger.warning("%s: inverse kinematics left the TCP %.1f cm from its target (out of reach, at joint limits, "
-                           "or more than max_joint_step_rad=%.3g per step).", self, 100 * position_error,
+                           "or more than max_joint_step_rad=%.3g per step).", self, 100 * self.kinematics.residual[0],
                            self.config.max_joint_step_rad)
-        gripper = self.gripper_action.closed + (command[6] + 1.0) / 2.0 * (self.gripper_action.open - self.gripper_action.closed)
+        return joints
+
+    def _send_joints(self, last: dict[str, Any], joints: np.ndarray, gripper_fraction: float) -> None:
+        """Joint targets, the gripper at `gripper_fraction` (0 closed, 1 open) of its range, other
+        actuators held at their measured values."""
+        grip = self.gripper_action
         held = {name: float(last["raw"][name]) for name in self._held}
         self.inner.send_action({**held, **dict(zip(self.joint_names, map(float, joints), strict=True)),
-                                self.gripper_action.name: float(gripper)})
+                                grip.name: float(grip.closed + gripper_fraction * (grip.open - grip.closed))})
         self._last = None  # the next action starts from a fresh measurement
-        return dict(zip(BRIDGE_ACTION_NAMES, map(float, command), strict=True))
