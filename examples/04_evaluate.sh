@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Evaluate on the trained and unseen tasks, prompted by robot videos, then by human videos.
-# Four envs in subprocesses: 1.34x two on a 2-core CPU (docs/benchmark.md, "Compute budget").
+# 20 episodes per task as in the study (docs/benchmark.md); four envs in subprocesses, 1.34x two on a
+# 2-core CPU ("Compute budget"). A quicker look: --eval.n_episodes=4.
 # Per-task success is in eval_info.json, per-episode subgoal progress in episodes/, videos in videos/.
 set -euo pipefail
 DATA=${DATA:-data}

@@ -224,7 +224,7 @@ def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
 
     scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
     bridge = _bridge(tmp_path, model, {"world_from_robot": WORLD_FROM_BASE, "action": scales})
-    initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}
+    initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}  # LeRobot's first reading
     start, start_rotation = _tcp(bridge)
     for _ in range(6):
         bridge.send_action(_action(dx=1.0, dy=-0.5, drz=1.0, gripper=-1.0))
@@ -249,9 +249,43 @@ def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
     np.testing.assert_allclose(back, start, atol=1e-3)
     assert (back_rotation * start_rotation.inv()).magnitude() < 0.01
     assert bridge.get_observation()["gripper_opening.pos"] == pytest.approx(initial["gripper_opening.pos"], abs=1e-6)
+    # A second return at once (an episodic reset, then the end of the run) keeps the arm there.
+    turns.clear()
+    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=robot, initial_position=initial),
+                                                duration_s=0.1, fps=50)
+    assert len(turns) == 5 and max((r * start_rotation.inv()).magnitude() for r in turns) < 0.01
+    np.testing.assert_allclose(_tcp(bridge)[0], start, atol=1e-3)
     # The policy's next action starts from the measured pose, not from the target before the return.
     bridge.send_action(_action(dx=1.0))
     np.testing.assert_allclose(_tcp(bridge)[0] - start, [0.01, 0.0, 0.0], atol=1e-3)
+
+
+def test_the_return_leads_to_lerobots_first_reading_not_to_the_bridges_own(tmp_path, model, monkeypatch):
+    """A real arm's readings differ between the bridge's reading inside connect() and the first
+    observation LeRobot takes after it (noise, settling): the way back is LeRobot's, so every target
+    of the return must still be recognised as on it (else its quaternion is taken as interpolated)."""
+    from types import SimpleNamespace
+
+    from lerobot.rollout.strategies.core import RolloutStrategy
+
+    from lerobot_mimicplay.record.ee_bridge import MimicPlayEEBridge
+
+    bridge = _bridge(tmp_path, model, {"action": {"source": "from_states", "max_translation_m": 0.01,
+                                                  "max_rotation_rad": 0.1}})
+    bridge.inner.joints += 0.3  # degrees: the arm settled after connect
+    initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}
+    for _ in range(4):
+        bridge.send_action(_action(dx=1.0, drz=1.0))
+    recognised = []
+    original = MimicPlayEEBridge._return_rotation
+    monkeypatch.setattr(MimicPlayEEBridge, "_return_rotation",
+                        lambda self, values: recognised.append(original(self, values)) or recognised[-1])
+    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=bridge, initial_position=initial),
+                                                duration_s=0.2, fps=50)
+    assert len(recognised) >= 10 and all(r is not None for r in recognised[-10:])
+    back = bridge.get_observation()
+    np.testing.assert_allclose([back[n] for n in ("tcp_x.pos", "tcp_y.pos", "tcp_z.pos")],
+                               [initial[n] for n in ("tcp_x.pos", "tcp_y.pos", "tcp_z.pos")], atol=1e-3)
 
 
 URDF = """<robot name="arm">

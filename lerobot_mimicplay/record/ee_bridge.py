@@ -112,8 +112,7 @@ class MimicPlayEEBridge(Robot):
         self._reset_target()
         self._warned_at = -np.inf
         self._rest: np.ndarray | None = None  # the rest posture (driver units), set at connect
-        self._connect_state: np.ndarray | None = None  # the 8 state values at connect
-        self._return_from: np.ndarray | None = None  # the state where a return to it began
+        self._connect_state: np.ndarray | None = None  # the first observation's 8 state values after connect
 
     # ---- features -----------------------------------------------------------------------------------
     def _check_inner_features(self) -> None:
@@ -173,7 +172,7 @@ class MimicPlayEEBridge(Robot):
                               "tcp.kinematics.directions or zeros_rad do not match this driver (check a known posture "
                               "against the model). Nothing was sent.")
         self._rest = joints.copy() if self.config.rest_joints is None else self._checked_rest(self.config.rest_joints)
-        self._connect_state = self._last["state"].copy()  # where LeRobot's return-to-start leads
+        self._connect_state = None  # LeRobot's start pose is the first get_observation() after connect
 
     def _checked_rest(self, rest: list[float]) -> np.ndarray:
         """`rest_joints` as an array, refused if it does not fit the layout's joints and the model's limits."""
@@ -191,6 +190,8 @@ class MimicPlayEEBridge(Robot):
         self._target_rotation = None
         self._last: dict[str, Any] | None = None  # joints and poses of the latest observation
         self._last_action_time = -np.inf
+        self._return_from: np.ndarray | None = None  # the observed state where a return to the start began
+        self._observed: np.ndarray | None = None  # the state values of the latest get_observation()
 
     @property
     def is_calibrated(self) -> bool:
@@ -224,6 +225,9 @@ class MimicPlayEEBridge(Robot):
 
     def get_observation(self) -> dict[str, Any]:
         last = self._read()
+        if self._connect_state is None:
+            self._connect_state = last["state"].copy()
+        self._observed = last["state"].copy()
         scalars = np.concatenate([last["state"], last["effector"]])
         return {**{camera: self._image(last["raw"][name]) for camera, name in self._camera_of.items()},
                 **dict(zip(OBSERVATION_NAMES, map(float, scalars), strict=True))}
@@ -301,12 +305,19 @@ class MimicPlayEEBridge(Robot):
             raise ValueError(f"{self} got an invalid pose target {dict(zip(POSE_TARGET_NAMES, values.tolist()))}; "
                              "nothing was sent to the robot.")
         last = self._last or self._read()
-        if self._return_from is None:
-            self._return_from = last["state"].copy()
         rotation = self._return_rotation(values)
+        if rotation is None and self._observed is not None:  # a new way back from the latest observation
+            self._return_from = self._observed.copy()
+            rotation = self._return_rotation(values)
         if rotation is None:
+            self._return_from = None
             rotation = Rotation.from_quat(quaternion / np.linalg.norm(quaternion), scalar_first=True)
-        joints = self._solve(last, values[:3], rotation)
+        position = values[:3]
+        lead = position - last["position"]
+        if np.linalg.norm(lead) > self.config.max_lead_m:  # as for the policy's targets: a bounded step
+            position = last["position"] + lead * (self.config.max_lead_m / np.linalg.norm(lead))
+        rotation = _limit_rotation(rotation, last["rotation"], self.config.max_lead_rad)
+        joints = self._solve(last, position, rotation)
         self._send_joints(last, joints, float(np.clip(values[7] / self.layout.gripper.open_m, 0.0, 1.0)))
         self._target_position = None  # the policy's next action starts from the measured pose
         return dict(zip(POSE_TARGET_NAMES, map(float, values), strict=True))
@@ -318,8 +329,10 @@ class MimicPlayEEBridge(Robot):
         observation's quaternion has w >= 0, and for a tool pointing down w is near 0, so the two
         ends can be nearly opposite quaternions of nearby orientations, and their midpoint a near-zero
         quaternion of an arbitrary one (on a 0.6-rad way back of the sim Franka, the wrist's angles to
-        the two ends added up to 3.6 rad). A target on the straight line from where the return began to the pose at connect
-        gets the rotation that far along the short arc between them instead."""
+        the two ends added up to 3.6 rad). A target on the straight line from where the return began
+        (the latest observation LeRobot read) to the first observation after connect (LeRobot's start
+        pose: the same values, not a second reading of a noisy sensor) gets the rotation that far
+        along the short arc between them instead."""
         from scipy.spatial.transform import Rotation, Slerp
 
         start, end = self._return_from, self._connect_state
@@ -327,10 +340,8 @@ class MimicPlayEEBridge(Robot):
             return None
         way = end - start
         length = float(way @ way)
-        if length < 1e-12:
-            return Rotation.from_quat(end[3:7], scalar_first=True)
-        fraction = float(np.clip((values - start) @ way / length, 0.0, 1.0))
-        if np.abs(values - (start + fraction * way)).max() > 1e-3:  # not LeRobot's interpolation
+        fraction = 1.0 if length < 1e-12 else float(np.clip((values - start) @ way / length, 0.0, 1.0))
+        if np.abs(values - (start + fraction * way)).max() > 1e-6:  # not LeRobot's interpolation of these two
             return None
         ends = Rotation.from_quat(np.stack([start[3:7], end[3:7]]), scalar_first=True)
         return Slerp([0.0, 1.0], ends)(fraction)

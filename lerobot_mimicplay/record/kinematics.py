@@ -172,6 +172,8 @@ class MujocoKinematics:
             pull = rest_gain * (rest_model - q)
             # Remove the part of the pull the frame would feel: pull - J+ J pull (damped J+).
             pull -= jacobian.T @ np.linalg.solve(jacobian @ jacobian.T + damping * np.eye(6), jacobian @ pull)
+            if max_step is not None and np.abs(pull).max() > 0.5 * max_step:  # leave the solve half the step
+                pull *= 0.5 * max_step / np.abs(pull).max()
             q = np.clip(q + pull, low, high)
         for _ in range(iterations):
             position, rotation, jacobian = jacobian_at(q)
