@@ -721,9 +721,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         controller never saw (silently wrong actions), not an error."""
         for key in (*self.conditioning_keys, self.config.wrist_image_key):
             if key not in batch:
-                raise ValueError(
-                    f"mimicplay needs the camera frame '{key}' in the observation; it got {sorted(k for k in batch if k.startswith('observation.'))}."
-                )
+                present = sorted(k for k in batch if k.startswith("observation."))
+                raise ValueError(f"mimicplay needs the camera frame '{key}' in the observation; it got {present}.")
             expected = tuple(self.config.input_features[key].shape)
             got = tuple(batch[key].shape[1:])
             if got != expected:
