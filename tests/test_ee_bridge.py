@@ -9,6 +9,7 @@ from fake_joint_robot import GRIPPER, JOINTS, export_franka_model, franka_layout
 from scipy.spatial.transform import Rotation
 
 # The robot's base frame: 90 degrees about z from the calibration's world, 0.3 m away.
+CM_STEPS = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}  # action scales per step
 WORLD_FROM_BASE = [[0.0, -1.0, 0.0, -0.25], [1.0, 0.0, 0.0, -0.1], [0.0, 0.0, 1.0, 0.3], [0, 0, 0, 1.0]]
 
 
@@ -33,6 +34,16 @@ def _tcp(bridge) -> tuple[np.ndarray, Rotation]:
     obs = bridge.get_observation()
     quat = [obs[f"tcp_{c}.pos"] for c in ("qw", "qx", "qy", "qz")]
     return np.array([obs[f"tcp_{c}.pos"] for c in "xyz"]), Rotation.from_quat(quat, scalar_first=True)
+
+
+def _lerobot_return(robot, initial: dict, duration_s: float) -> None:
+    """LeRobot's own return to the start pose (lerobot-rollout's), at 50 actions per second."""
+    from types import SimpleNamespace
+
+    from lerobot.rollout.strategies.core import RolloutStrategy
+
+    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=robot, initial_position=initial),
+                                                duration_s=duration_s, fps=50)
 
 
 def _action(**values) -> dict:
@@ -109,7 +120,7 @@ def test_a_lagging_servo_still_moves_at_the_commanded_speed(tmp_path, model):
     """The target leads the measured pose (as in the sim), so an arm that covers half the way to its
     joint target per step still travels the commanded 1 cm per step once it is moving; commanding
     measured pose + delta instead would halve the speed."""
-    scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
+    scales = CM_STEPS
     bridge = _bridge(tmp_path, model, {"action": scales}, inner={"type": "fake_joint_franka", "servo_fraction": 0.5})
     start, _ = _tcp(bridge)
     path = [start]
@@ -126,7 +137,7 @@ def test_a_redundant_arm_keeps_its_posture_over_repeated_tcp_circles(tmp_path, m
     """Least squares is not cyclic: without the pull towards the rest posture the seven joints drift
     with every circle (a joint 25 degrees off after three, measured; 0.5 with the pull), while the
     TCP follows the circle either way (0.03 mm)."""
-    scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
+    scales = CM_STEPS
     drift, tracking = {}, {}
     for gain in (0.0, 0.1):
         folder = tmp_path / f"gain{gain}"
@@ -220,9 +231,7 @@ def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
     values, interpolated linearly (quaternion components included), as actions."""
     from types import SimpleNamespace
 
-    from lerobot.rollout.strategies.core import RolloutStrategy
-
-    scales = {"source": "from_states", "max_translation_m": 0.01, "max_rotation_rad": 0.1}
+    scales = CM_STEPS
     bridge = _bridge(tmp_path, model, {"world_from_robot": WORLD_FROM_BASE, "action": scales})
     initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}  # LeRobot's first reading
     start, start_rotation = _tcp(bridge)
@@ -238,8 +247,7 @@ def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
         return sent
 
     robot = SimpleNamespace(get_observation=bridge.get_observation, send_action=send_and_measure)
-    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=robot, initial_position=initial),
-                                                duration_s=0.3, fps=50)
+    _lerobot_return(robot, initial, duration_s=0.3)
     back, back_rotation = _tcp(bridge)
     # The wrist turns back along the short way: no orientation on the way is off the arc between the
     # two (with LeRobot's linear quaternion interpolation taken as given, the sum reached 3.6 rad).
@@ -251,8 +259,7 @@ def test_lerobots_return_to_the_start_pose_is_followed(tmp_path, model):
     assert bridge.get_observation()["gripper_opening.pos"] == pytest.approx(initial["gripper_opening.pos"], abs=1e-6)
     # A second return at once (an episodic reset, then the end of the run) keeps the arm there.
     turns.clear()
-    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=robot, initial_position=initial),
-                                                duration_s=0.1, fps=50)
+    _lerobot_return(robot, initial, duration_s=0.1)
     assert len(turns) == 5 and max((r * start_rotation.inv()).magnitude() for r in turns) < 0.01
     np.testing.assert_allclose(_tcp(bridge)[0], start, atol=1e-3)
     # The policy's next action starts from the measured pose, not from the target before the return.
@@ -264,14 +271,9 @@ def test_the_return_leads_to_lerobots_first_reading_not_to_the_bridges_own(tmp_p
     """A real arm's readings differ between the bridge's reading inside connect() and the first
     observation LeRobot takes after it (noise, settling): the way back is LeRobot's, so every target
     of the return must still be recognised as on it (else its quaternion is taken as interpolated)."""
-    from types import SimpleNamespace
-
-    from lerobot.rollout.strategies.core import RolloutStrategy
-
     from lerobot_mimicplay.record.ee_bridge import MimicPlayEEBridge
 
-    bridge = _bridge(tmp_path, model, {"action": {"source": "from_states", "max_translation_m": 0.01,
-                                                  "max_rotation_rad": 0.1}})
+    bridge = _bridge(tmp_path, model, {"action": CM_STEPS})
     bridge.inner.joints += 0.3  # degrees: the arm settled after connect
     initial = {n: v for n, v in bridge.get_observation().items() if n.endswith(".pos")}
     for _ in range(4):
@@ -280,8 +282,7 @@ def test_the_return_leads_to_lerobots_first_reading_not_to_the_bridges_own(tmp_p
     original = MimicPlayEEBridge._return_rotation
     monkeypatch.setattr(MimicPlayEEBridge, "_return_rotation",
                         lambda self, values: recognised.append(original(self, values)) or recognised[-1])
-    RolloutStrategy._return_to_initial_position(SimpleNamespace(robot_wrapper=bridge, initial_position=initial),
-                                                duration_s=0.2, fps=50)
+    _lerobot_return(bridge, initial, duration_s=0.2)
     assert len(recognised) >= 10 and all(r is not None for r in recognised[-10:])
     back = bridge.get_observation()
     np.testing.assert_allclose([back[n] for n in ("tcp_x.pos", "tcp_y.pos", "tcp_z.pos")],

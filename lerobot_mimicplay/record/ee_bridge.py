@@ -48,6 +48,13 @@ class BridgeError(ValueError):
     """A bridge setup that cannot work: a layout without kinematics, names the inner robot lacks."""
 
 
+def _limit_position(position: np.ndarray, reference: np.ndarray, max_distance: float) -> np.ndarray:
+    """`position`, pulled back toward `reference` so they are at most `max_distance` metres apart."""
+    lead = position - reference
+    distance = float(np.linalg.norm(lead))
+    return position if distance <= max_distance else reference + lead * (max_distance / distance)
+
+
 def _limit_rotation(rotation, reference, max_angle: float):
     """`rotation`, pulled back toward `reference` so they differ by at most `max_angle` radians."""
     from scipy.spatial.transform import Rotation
@@ -277,9 +284,7 @@ class MimicPlayEEBridge(Robot):
         self._last_action_time = now
         scales = self.layout.action
         target = self._target_position + command[:3] * scales.max_translation_m
-        lead = target - last["position"]
-        if np.linalg.norm(lead) > self.config.max_lead_m:
-            target = last["position"] + lead * (self.config.max_lead_m / np.linalg.norm(lead))
+        target = _limit_position(target, last["position"], self.config.max_lead_m)
         rotation = Rotation.from_rotvec(command[3:6] * scales.max_rotation_rad) * self._target_rotation
         rotation = _limit_rotation(rotation, last["rotation"], self.config.max_lead_rad)
         self._target_position = target
@@ -312,10 +317,8 @@ class MimicPlayEEBridge(Robot):
         if rotation is None:
             self._return_from = None
             rotation = Rotation.from_quat(quaternion / np.linalg.norm(quaternion), scalar_first=True)
-        position = values[:3]
-        lead = position - last["position"]
-        if np.linalg.norm(lead) > self.config.max_lead_m:  # as for the policy's targets: a bounded step
-            position = last["position"] + lead * (self.config.max_lead_m / np.linalg.norm(lead))
+        # Bounded leads, as for the policy's targets.
+        position = _limit_position(values[:3], last["position"], self.config.max_lead_m)
         rotation = _limit_rotation(rotation, last["rotation"], self.config.max_lead_rad)
         joints = self._solve(last, position, rotation)
         self._send_joints(last, joints, float(np.clip(values[7] / self.layout.gripper.open_m, 0.0, 1.0)))
