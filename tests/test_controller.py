@@ -379,6 +379,46 @@ def test_observation_dropout_leaves_some_windows_only_their_plan(robot_demos_roo
         MimicPlayConfig(observation_dropout=1.0)
 
 
+def test_episode_start_weight_weighs_the_first_frames_of_each_episode_in_training(robot_demos_root, planner_checkpoint):
+    """Training loss: the weighted mean of every position's NLL, weight 5 on the episode's first 3
+    frames; the logged action_nll and evaluation keep every position alike."""
+    from lerobot.utils.constants import ACTION
+
+    from lerobot_mimicplay.policies.common.gmm import mixture_log_prob
+
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0,
+        episode_start_weight=5.0, episode_start_frames=3,
+    )
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=2)
+    batch["frame_index"] = torch.tensor([0, 1, 4, 30])  # positions -2..0, -1..1, 2..4, 28..30
+
+    def run(function):
+        torch.manual_seed(7)  # the same sampled goals in every call
+        with torch.no_grad():
+            return function(batch)
+
+    policy.train()
+    loss, info = run(policy)
+    params, _ = run(policy.window_mixture)
+    nll = -mixture_log_prob(params, batch[ACTION])
+    keep = (~batch["action_is_pad"]).float()
+    weight = torch.tensor([[1.0, 1.0, 5.0], [1.0, 5.0, 5.0], [5.0, 1.0, 1.0], [1.0, 1.0, 1.0]])  # 5 at 0 <= position < 3
+    plain = (nll * keep).sum() / keep.sum()
+    weighted = (nll * keep * weight).sum() / (keep * weight).sum()
+    assert not torch.isclose(plain, weighted, rtol=0, atol=1e-4)  # the weights matter for this batch
+    assert torch.isclose(loss, weighted, rtol=1e-5, atol=1e-5)
+    assert info["action_nll"] == pytest.approx(plain.item(), abs=1e-5)
+    policy.eval()
+    loss, _ = run(policy)
+    assert torch.isclose(loss, run(lambda b: (-mixture_log_prob(policy.window_mixture(b)[0], b[ACTION]) * keep).sum() / keep.sum()), atol=1e-5)
+    for bad in (0.0, float("nan")):
+        with pytest.raises(ValueError, match="episode_start_weight is the loss weight"):
+            MimicPlayConfig(episode_start_weight=bad)
+    with pytest.raises(ValueError, match="episode_start_frames must be >= 1"):
+        MimicPlayConfig(episode_start_frames=0)
+
+
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)

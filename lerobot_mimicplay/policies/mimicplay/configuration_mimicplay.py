@@ -141,6 +141,13 @@ class MimicPlayConfig(PreTrainedConfig):
     # latent plan; GC-BC's view features). Against a controller that acts from its wrist view and
     # history alone and ignores its plan (docs/benchmark.md, "Controller diagnosis"). 0: off (the paper).
     observation_dropout: float = 0.0
+    # Training only: the loss weight of window positions among the first `episode_start_frames`
+    # frames of their episode (1: every position alike, the paper). There the tasks start from the
+    # same scene and only the plan tells them apart, but they are a few percent of the positions,
+    # so a controller can fit the rest from its wrist view and history and ignore the plan
+    # (docs/benchmark.md, "Thirtieth session"). The loss stays a weighted mean.
+    episode_start_weight: float = 1.0
+    episode_start_frames: int = 40
     # The latent plan as the token reads it: "none" (the paper) or "standard" (each dimension to
     # mean 0, std 1, with statistics gathered over the first `plan_stats_steps` training batches and
     # then fixed; saved in the checkpoint). The plan is an unnormalised ReLU output whose task-telling
@@ -272,6 +279,13 @@ class MimicPlayConfig(PreTrainedConfig):
                 f"observation_dropout is the fraction of training windows that see only their conditioning, in "
                 f"[0, 1) (0: off); got {self.observation_dropout}."
             )
+        if not (math.isfinite(self.episode_start_weight) and self.episode_start_weight > 0):
+            raise ValueError(
+                f"episode_start_weight is the loss weight of the first episode_start_frames frames of each episode, "
+                f"a positive number (1: off); got {self.episode_start_weight}."
+            )
+        if self.episode_start_frames < 1:
+            raise ValueError(f"episode_start_frames must be >= 1 frame, got {self.episode_start_frames}.")
         if self.plan_stats_steps < 1:
             raise ValueError(f"plan_stats_steps must be >= 1 training batch, got {self.plan_stats_steps}.")
         if self.n_embd % self.n_head:

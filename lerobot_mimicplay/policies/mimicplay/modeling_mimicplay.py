@@ -354,12 +354,29 @@ class MimicPlayPolicy(PreTrainedPolicy):
         nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
         keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
         keep = keep.to(nll.device).float()
+        info = {"action_nll": ((nll * keep).sum() / keep.sum().clamp(min=1)).item(), **info}
+        if self.training:  # diagnostics measure every position alike
+            keep = keep * self._episode_start_weights(batch, nll.shape[1]).to(nll.device)
         per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
         loss = (nll * keep).sum() / keep.sum().clamp(min=1)
-        info = {"action_nll": loss.item(), **info}
         if self.config.wrist_encoder_train_steps is not None:
             self._count_wrist_training_step()
         return (per_sample if reduction == "none" else loss), info
+
+    def _episode_start_weights(self, batch: dict[str, Any], length: int) -> Tensor:
+        """(B, T) loss weights: `episode_start_weight` where a window position is among the first
+        `episode_start_frames` frames of its episode, else 1 (all ones when the option is off)."""
+        cfg = self.config
+        if cfg.episode_start_weight == 1.0:
+            return torch.ones(())
+        if "frame_index" not in batch:
+            raise ValueError(
+                "episode_start_weight needs the batch's 'frame_index' (each sample's frame number in its episode, "
+                "which LeRobotDataset items carry); this batch has none: set --policy.episode_start_weight=1."
+            )
+        position = batch["frame_index"].reshape(-1, 1).long().cpu() + torch.arange(1 - length, 1)[None, :]
+        start = (position >= 0) & (position < cfg.episode_start_frames)
+        return torch.where(start, cfg.episode_start_weight, 1.0)
 
     def window_mixture(self, batch: dict[str, Any]) -> tuple[MixtureParams, dict[str, float]]:
         """The action mixture at every position of the batch's windows ((B, T) leading dims), before
