@@ -391,7 +391,11 @@ def test_episode_start_weight_weighs_the_first_frames_of_each_episode_in_trainin
         episode_start_weight=5.0, episode_start_frames=3,
     )
     batch = training_batch(policy, robot_demos_root, batch_size=4, seed=2)
-    batch["frame_index"] = torch.tensor([0, 1, 4, 30])  # positions -2..0, -1..1, 2..4, 28..30
+    assert "frame_index" not in batch  # LeRobot's pre-processor drops it: positions come from index
+    first, end = policy._training_frames().episode_bounds(torch.zeros(4, dtype=torch.long))
+    assert int(end[0] - first[0]) > 30
+    batch["episode_index"] = torch.zeros(4, dtype=torch.long)  # episode 0's frames 0, 1, 4 and 30:
+    batch["index"] = first + torch.tensor([0, 1, 4, 30])  # window positions -2..0, -1..1, 2..4, 28..30
 
     def run(function):
         torch.manual_seed(7)  # the same sampled goals in every call

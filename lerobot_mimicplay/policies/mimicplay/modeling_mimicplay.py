@@ -365,18 +365,17 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
     def _episode_start_weights(self, batch: dict[str, Any], length: int) -> Tensor:
         """(B, T) loss weights: `episode_start_weight` where a window position is among the first
-        `episode_start_frames` frames of its episode, else 1 (all ones when the option is off)."""
+        `episode_start_frames` frames of its episode, else 1 (all ones when the option is off).
+        Positions come from the batch's dataset `index` and its episode's first frame (LeRobot's
+        pre-processor passes `index` and `episode_index` on, not `frame_index`)."""
         cfg = self.config
         if cfg.episode_start_weight == 1.0:
             return torch.ones(())
-        if "frame_index" not in batch:
-            raise ValueError(
-                "episode_start_weight needs the batch's 'frame_index' (each sample's frame number in its episode, "
-                "which LeRobotDataset items carry); this batch has none: set --policy.episode_start_weight=1."
-            )
-        position = batch["frame_index"].reshape(-1, 1).long().cpu() + torch.arange(1 - length, 1)[None, :]
-        start = (position >= 0) & (position < cfg.episode_start_frames)
-        return torch.where(start, cfg.episode_start_weight, 1.0)
+        start, _ = self._training_frames().episode_bounds(batch["episode_index"].reshape(-1))
+        current = batch["index"].reshape(-1).long().cpu() - start
+        position = current[:, None] + torch.arange(1 - length, 1)[None, :]
+        first = (position >= 0) & (position < cfg.episode_start_frames)
+        return torch.where(first, cfg.episode_start_weight, 1.0)
 
     def window_mixture(self, batch: dict[str, Any]) -> tuple[MixtureParams, dict[str, float]]:
         """The action mixture at every position of the batch's windows ((B, T) leading dims), before
