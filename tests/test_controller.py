@@ -415,7 +415,9 @@ def test_episode_start_weight_weighs_the_first_frames_of_each_episode_in_trainin
     assert info["action_nll"] == pytest.approx(plain.item(), abs=1e-5)
     policy.eval()
     loss, _ = run(policy)
-    assert torch.isclose(loss, run(lambda b: (-mixture_log_prob(policy.window_mixture(b)[0], b[ACTION]) * keep).sum() / keep.sum()), atol=1e-5)
+    params, _ = run(policy.window_mixture)
+    nll = -mixture_log_prob(params, batch[ACTION])
+    assert torch.isclose(loss, (nll * keep).sum() / keep.sum(), rtol=1e-5, atol=1e-5)  # unweighted
     for bad in (0.0, float("nan")):
         with pytest.raises(ValueError, match="episode_start_weight is the loss weight"):
             MimicPlayConfig(episode_start_weight=bad)

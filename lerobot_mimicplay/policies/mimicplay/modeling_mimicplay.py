@@ -354,23 +354,23 @@ class MimicPlayPolicy(PreTrainedPolicy):
         nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
         keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
         keep = keep.to(nll.device).float()
-        info = {"action_nll": ((nll * keep).sum() / keep.sum().clamp(min=1)).item(), **info}
-        if self.training:  # diagnostics measure every position alike
-            keep = keep * self._episode_start_weights(batch, nll.shape[1]).to(nll.device)
         per_sample = (nll * keep).sum(1) / keep.sum(1).clamp(min=1)
         loss = (nll * keep).sum() / keep.sum().clamp(min=1)
+        info = {"action_nll": loss.item(), **info}  # every position alike, with or without the weight
+        if self.training and self.config.episode_start_weight != 1.0:  # diagnostics measure all alike
+            weight = keep * self._episode_start_weights(batch, nll.shape[1]).to(nll.device)
+            per_sample = (nll * weight).sum(1) / weight.sum(1).clamp(min=1e-6)
+            loss = (nll * weight).sum() / weight.sum().clamp(min=1e-6)
         if self.config.wrist_encoder_train_steps is not None:
             self._count_wrist_training_step()
         return (per_sample if reduction == "none" else loss), info
 
     def _episode_start_weights(self, batch: dict[str, Any], length: int) -> Tensor:
         """(B, T) loss weights: `episode_start_weight` where a window position is among the first
-        `episode_start_frames` frames of its episode, else 1 (all ones when the option is off).
+        `episode_start_frames` frames of its episode, else 1.
         Positions come from the batch's dataset `index` and its episode's first frame (LeRobot's
         pre-processor passes `index` and `episode_index` on, not `frame_index`)."""
         cfg = self.config
-        if cfg.episode_start_weight == 1.0:
-            return torch.ones(())
         start, _ = self._training_frames().episode_bounds(batch["episode_index"].reshape(-1))
         current = batch["index"].reshape(-1).long().cpu() - start
         position = current[:, None] + torch.arange(1 - length, 1)[None, :]
