@@ -425,6 +425,66 @@ def test_episode_start_weight_weighs_the_first_frames_of_each_episode_in_trainin
         MimicPlayConfig(episode_start_frames=0)
 
 
+def test_oracle_task_input_appends_the_goal_tasks_one_hot(robot_demos_root, planner_checkpoint, prompts_root, tmp_path):
+    """The diagnostic one-hot: the training dataset's tasks in order, hot at the task of each window's
+    goal frame (training, given goals) or of the prompt episode (select_action), saved with the policy."""
+    import dataclasses
+
+    from policy_data import TASKS
+
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
+
+    torch.manual_seed(0)
+    plain = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root),
+        oracle_task_input=True, dropout=0.0,
+    )
+    assert policy.config.oracle_tasks == sorted(TASKS)
+    assert policy.token.in_features == plain.token.in_features + len(TASKS)
+    seen: list[torch.Tensor] = []
+    policy.token.register_forward_pre_hook(lambda module, args: seen.append(args[0][..., -len(TASKS):].clone()))
+
+    policy.eval()
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=5)
+    frames = policy._training_frames()
+    starts, _ = frames.episode_bounds(torch.arange(len(TASKS)))
+    goals = starts[torch.tensor([2, 0, 1, 2])]  # first frames of episodes 2, 0, 1, 2
+    expected = torch.zeros(4, len(TASKS))
+    for row, tasks in enumerate(frames.frame_tasks(goals)):
+        expected[row, sorted(TASKS).index(tasks[0])] = 1.0
+    assert len({tuple(r.tolist()) for r in expected}) == 3  # three different tasks among the goals
+    with torch.no_grad():
+        own, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
+    assert torch.equal(seen[-1], expected[:, None].expand_as(seen[-1]))  # every position, its window's goal task
+    with torch.no_grad():
+        policy.token.weight[:, -len(TASKS):] += torch.randn(policy.token.out_features, len(TASKS))  # reaches the action
+        moved, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
+    assert not torch.allclose(own, moved)
+    assert torch.equal(
+        policy._with_oracle_task(torch.zeros(2, 5), [["not a trained task"], ["x", TASKS[1]]]),
+        torch.tensor([[0.0] * 5 + [0.0, 0.0, 0.0], [0.0] * 5 + [0.0, 1.0, 0.0]]),
+    )
+
+    obs = observation_from_window(batch)
+    policy.reset()
+    actions = [policy.select_action(obs) for _ in range(2)]
+    library = policy._prompt_library()
+    for row, task in enumerate(obs["task"]):
+        hot = sorted(TASKS).index(next(t for t in library.task_strings(library.episode_for(task)) if t in TASKS))
+        step = seen[-1].reshape(len(obs["task"]), -1, len(TASKS))[row, -1]  # the newest step's token
+        assert step.tolist() == [float(i == hot) for i in range(len(TASKS))]
+    policy.save_pretrained(tmp_path / "oracle")
+    loaded = MimicPlayPolicy.from_pretrained(tmp_path / "oracle")
+    assert loaded.config.oracle_tasks == sorted(TASKS)
+    loaded.reset()
+    assert all(torch.equal(loaded.select_action(obs), expected_action) for expected_action in actions)
+    with pytest.raises(ValueError, match="oracle_task_input=true needs its task list"):
+        MimicPlayPolicy(dataclasses.replace(policy.config, oracle_tasks=[]))
+    with pytest.raises(ValueError, match="oracle_tasks names a task twice"):
+        MimicPlayConfig(oracle_tasks=["a", "a"])
+
+
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)

@@ -85,6 +85,7 @@ class DatasetFrames:
         episodes = self.meta.episodes
         self._episode_start = np.asarray(episodes["dataset_from_index"], dtype=np.int64)
         self._episode_end = np.asarray(episodes["dataset_to_index"], dtype=np.int64)
+        self._episode_tasks = [[str(task) for task in tasks] for tasks in episodes["tasks"]]
         missing = [key for key in lowdim_keys if key not in hf.column_names]
         if missing:
             raise KeyError(
@@ -115,6 +116,11 @@ class DatasetFrames:
         """(first, one-past-last) absolute frame index of each episode, as int64 tensors."""
         episodes = np.asarray(episode_index.detach().cpu(), dtype=np.int64).reshape(-1)
         return torch.from_numpy(self._episode_start[episodes]), torch.from_numpy(self._episode_end[episodes])
+
+    def frame_tasks(self, absolute_index: Tensor) -> list[list[str]]:
+        """The task strings of each frame's episode (meta/episodes' `tasks`), for a 1-D index."""
+        episodes = self._episode_of_row[self.rows(absolute_index)]
+        return [self._episode_tasks[int(e)] for e in episodes]
 
     def lowdim(self, key: str, absolute_index: Tensor) -> Tensor:
         """Rows of an in-memory column for any-shaped index tensor: shape (*index.shape, D)."""

@@ -148,6 +148,14 @@ class MimicPlayConfig(PreTrainedConfig):
     # (docs/benchmark.md, "Thirtieth session"). The loss stays a weighted mean.
     episode_start_weight: float = 1.0
     episode_start_frames: int = 40
+    # Diagnostic, not a method: a one-hot of the goal frame's task (its episode's task string) beside
+    # the plan in every token. It tells "the controller cannot learn to read a task signal at this
+    # budget" apart from "the plan's task part is too small a part of it" (docs/benchmark.md,
+    # "Thirty-first session"). The task comes from the dataset in training and in offline measures,
+    # from the prompt episode in select_action. `oracle_tasks` (its order) is read from the training
+    # dataset when the policy is built for training and saved with it; other tasks get all zeros.
+    oracle_task_input: bool = False
+    oracle_tasks: list[str] = field(default_factory=list)
     # The latent plan as the token reads it: "none" (the paper) or "standard" (each dimension to
     # mean 0, std 1, with statistics gathered over the first `plan_stats_steps` training batches and
     # then fixed; saved in the checkpoint). The plan is an unnormalised ReLU output whose task-telling
@@ -286,6 +294,8 @@ class MimicPlayConfig(PreTrainedConfig):
             )
         if self.episode_start_frames < 1:
             raise ValueError(f"episode_start_frames must be >= 1 frame, got {self.episode_start_frames}.")
+        if len(set(self.oracle_tasks)) != len(self.oracle_tasks):
+            raise ValueError(f"oracle_tasks names a task twice: {self.oracle_tasks}.")
         if self.plan_stats_steps < 1:
             raise ValueError(f"plan_stats_steps must be >= 1 training batch, got {self.plan_stats_steps}.")
         if self.n_embd % self.n_head:

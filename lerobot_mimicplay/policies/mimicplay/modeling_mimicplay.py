@@ -87,6 +87,15 @@ class MimicPlayPolicy(PreTrainedPolicy):
             self.view_feature_dim = config.image_feature_dim
             conditioning_dim = 2 * len(self.conditioning_keys) * config.image_feature_dim
 
+        if config.oracle_task_input:
+            if not config.oracle_tasks and dataset_meta is not None:
+                config.oracle_tasks = episode_task_names(dataset_meta)
+            if not config.oracle_tasks:
+                raise ValueError(
+                    "oracle_task_input=true needs its task list: build the policy with the training dataset "
+                    "(lerobot-train does) or set --policy.oracle_tasks='[\"task a\", \"task b\"]'."
+                )
+        oracle_dim = len(config.oracle_tasks) if config.oracle_task_input else 0
         state_dim = config.input_features[config.state_key].shape[0]
         action_dim = config.output_features[ACTION].shape[0] if ACTION in config.output_features else 7
         self.wrist_encoder = self._image_encoder()
@@ -97,7 +106,9 @@ class MimicPlayPolicy(PreTrainedPolicy):
             PlanStandardizer(conditioning_dim, config.plan_stats_steps) if config.plan_normalization == "standard" else None
         )
         self.proprio = nn.Linear(state_dim, config.proprio_feature_dim)
-        self.token = nn.Linear(config.image_feature_dim + config.proprio_feature_dim + conditioning_dim, config.n_embd)
+        self.token = nn.Linear(
+            config.image_feature_dim + config.proprio_feature_dim + conditioning_dim + oracle_dim, config.n_embd
+        )
         self.transformer = CausalTransformer(
             config.context_length, config.n_layer, config.n_head, config.n_embd, config.dropout
         )
@@ -330,6 +341,23 @@ class MimicPlayPolicy(PreTrainedPolicy):
             return plan if self.plan_normalizer is None else self.plan_normalizer(plan)
         return torch.cat([current.flatten(-2), goal.flatten(-2)], dim=-1)
 
+    def _with_oracle_task(self, conditioning: Tensor, task_lists: list[list[str]]) -> Tensor:
+        """c_t with `oracle_task_input`'s one-hot of each window's goal task appended (unchanged when
+        the option is off). `task_lists`: per window, its goal's task strings; the first one in
+        `oracle_tasks` is hot, none when no string is there."""
+        names = self.config.oracle_tasks
+        if not self.config.oracle_task_input:
+            return conditioning
+        if len(task_lists) != conditioning.shape[0]:
+            raise ValueError(f"{len(task_lists)} goal tasks for {conditioning.shape[0]} windows.")
+        one_hot = torch.zeros(len(task_lists), len(names), dtype=conditioning.dtype, device=conditioning.device)
+        for row, tasks in enumerate(task_lists):
+            hot = next((names.index(task) for task in tasks if task in names), None)
+            if hot is not None:
+                one_hot[row, hot] = 1.0
+        shape = (len(task_lists),) + (1,) * (conditioning.ndim - 2) + (len(names),)
+        return torch.cat([conditioning, one_hot.reshape(shape).expand(*conditioning.shape[:-1], -1)], dim=-1)
+
     def _tokens(
         self, wrist_features: Tensor, state: Tensor, conditioning: Tensor, observation_kept: Tensor | None = None
     ) -> Tensor:
@@ -406,6 +434,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
         conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
+        if cfg.oracle_task_input:
+            conditioning = self._with_oracle_task(conditioning, frames.frame_tasks(goal_index))
         wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
         kept = self._observation_kept(b, wrist_features.device)
         hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning, kept))
@@ -700,15 +730,17 @@ class MimicPlayPolicy(PreTrainedPolicy):
             )
         self._check_frame_sizes(batch)
         effector = batch[cfg.effector_key]
-        goal_rows = []
+        goal_rows, goal_tasks = [], []
         for env, task in enumerate(tasks):
             progress = self._progress_for(env, task)
             bank = self._prompt_bank(progress.episode, state.device)
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
+            goal_tasks.append(self._prompt_library().task_strings(progress.episode))
         goal = torch.stack(goal_rows)
         current, wrist_features = self._encode_step(batch, stand_ins)
         if cfg.history_goal == "per_step":
-            entry: tuple[Tensor, ...] = (self._tokens(wrist_features, state, self._conditioning(current, goal, effector)),)
+            conditioning = self._with_oracle_task(self._conditioning(current, goal, effector), goal_tasks)
+            entry: tuple[Tensor, ...] = (self._tokens(wrist_features, state, conditioning),)
         else:
             entry = (wrist_features, state, current, effector)
         if self._history is None or len(self._history[0]) != len(entry) or self._history[0][0].shape[0] != n:
@@ -722,7 +754,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         else:
             wrist_h, state_h, current_h, effector_h = steps
             conditioning = self._conditioning(current_h, goal[:, None].expand_as(current_h), effector_h)
-            tokens = self._tokens(wrist_h, state_h, conditioning)
+            tokens = self._tokens(wrist_h, state_h, self._with_oracle_task(conditioning, goal_tasks))
         hidden = stand_ins["transformer"](tokens, last_only=True)[:, -1]
         params = self.action_head(self.head(hidden))
         if cfg.action_selection == "sample":
@@ -770,6 +802,11 @@ def window_frame_indices(index: Tensor, episode_start: Tensor, length: int) -> T
     clamped at the episode start as LeRobot pads a window there: (B, length). The key of both
     feature caches."""
     return torch.maximum(index[:, None] + torch.arange(1 - length, 1)[None, :], episode_start[:, None])
+
+
+def episode_task_names(dataset_meta: Any) -> list[str]:
+    """The distinct first task strings of a LeRobot dataset's episodes, sorted: `oracle_tasks`."""
+    return sorted({str(tasks[0]) for tasks in dataset_meta.episodes["tasks"] if len(tasks)})
 
 
 def mean_episode_lengths(dataset_meta: Any) -> dict[str, float]:
