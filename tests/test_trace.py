@@ -12,9 +12,12 @@ from policy_data import (  # noqa: F401  (fixtures)
     load_benchmark,
     planner_checkpoint,
     make_prompts,
+    observation_from_window,
+    prompts_root,
     robot_demos_root,
     single_thread_torch,
     tiny_controller_policy,
+    training_batch,
 )
 
 from lerobot_mimicplay.envs.controller import ControlLimits
@@ -24,6 +27,7 @@ from lerobot_mimicplay.evaluation.trace import (
     joints_at_limit,
     moved_objects,
     trace_table,
+    traced_policy,
     with_objects,
 )
 from lerobot_mimicplay.policies.common.gmm import MixtureParams
@@ -67,6 +71,38 @@ def test_decoded_plan_is_env_0s_plan_at_the_current_step():
     table = trace_table(rows, every=1).splitlines()
     assert "| plan ends at xyz (m) |" in table[0] and table[1].count("---") == 8
     assert table[2] == "| 0 | 0 | 5 | 0.000, 0.000, 1.000 | 0.0 | 0.300, 0.400, 1.100 | +0.00 | 0.50 |"
+
+
+def test_the_traced_plan_is_the_planners_own_when_the_controller_standardises_it(
+    robot_demos_root, planner_checkpoint, prompts_root
+):
+    """A standardised plan is what the token reads, not what the planner's head decodes."""
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), prompt_dataset_root=str(prompts_root),
+        plan_normalization="standard",
+    )
+    policy.eval()
+    obs = observation_from_window(training_batch(policy, robot_demos_root, batch_size=2, seed=1))
+    norm = policy.plan_normalizer
+
+    def traced_step(count: int) -> list[list[float]]:
+        with torch.no_grad():
+            norm.batches_seen.fill_(norm.steps)
+            norm.count.fill_(count)  # 0: no statistics, the plan passes as it is
+            norm.mean.fill_(0.5)
+            norm.m2.fill_(4.0 * count)  # std 2
+        norm._forget_host_mirrors()
+        rows: list[dict] = []
+        policy.reset()
+        with traced_policy(rows):
+            policy.select_action(obs)
+        return rows[0]["plan_trajectory"]
+
+    standardised = traced_step(10)
+    ones = torch.ones(3, norm.mean.shape[0])
+    assert torch.allclose(norm(ones), (ones - 0.5) / 2)  # the token reads another plan than the planner made
+    assert standardised == traced_step(0)
 
 
 def test_trace_table_lists_the_objects_moved_since_the_first_step():

@@ -130,7 +130,9 @@ def traced_policy(rows: list[dict[str, Any]]) -> Iterator[None]:
 
     def conditioning(self, current: Tensor, goal: Tensor, effector: Tensor) -> Tensor:
         result = original_conditioning(self, current, goal, effector)
-        last["plan"] = (result, effector)
+        if self.planner is not None:  # the planner's own plan: the conditioning may be standardised
+            with torch.no_grad():
+                last["plan"] = (self.planner.plan(current, goal, effector), effector)
         return result
 
     def remember(pick):
