@@ -735,7 +735,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
             progress = self._progress_for(env, task)
             bank = self._prompt_bank(progress.episode, state.device)
             goal_rows.append(bank[progress.next_goal(effector[env].cpu())])
-            goal_tasks.append(self._prompt_library().task_strings(progress.episode))
+            if cfg.oracle_task_input:  # the diagnostic only: no lookup on the acting path otherwise
+                goal_tasks.append(self._prompt_library().task_strings(progress.episode))
         goal = torch.stack(goal_rows)
         current, wrist_features = self._encode_step(batch, stand_ins)
         if cfg.history_goal == "per_step":
