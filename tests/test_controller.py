@@ -485,6 +485,71 @@ def test_oracle_task_input_appends_the_goal_tasks_one_hot(robot_demos_root, plan
         MimicPlayConfig(oracle_tasks=["a", "a"])
 
 
+def test_goal_contrast_partners_are_of_another_task():
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import contrast_partners
+
+    tasks = [["a"], ["b"], ["a"], ["c"], ["a"]]
+    for seed in range(5):
+        partner, paired = contrast_partners(tasks, generator=torch.Generator().manual_seed(seed))
+        assert paired.all()
+        assert all(tasks[j] != tasks[i] for i, j in enumerate(partner.tolist()))
+    seen = {int(contrast_partners(tasks, generator=torch.Generator().manual_seed(s))[0][0]) for s in range(20)}
+    assert seen == {1, 3}  # drawn among every window of another task
+    _, paired = contrast_partners([["a"], ["a"], ["a"]])
+    assert not paired.any()  # one task in the batch: nothing to contrast
+
+
+def test_goal_contrast_adds_the_logistic_loss_of_own_against_another_tasks_goal(robot_demos_root, planner_checkpoint):
+    """In training the loss is the NLL plus w * mean softplus(NLL_own - NLL_other), NLL_other being the
+    same windows scored with the goal of a window of another task; evaluation keeps the NLL alone."""
+    from lerobot.utils.constants import ACTION
+
+    from lerobot_mimicplay.policies.common.gmm import mixture_log_prob
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX, contrast_partners
+
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0, goal_contrast_weight=0.5)
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=5)
+    frames = policy._training_frames()
+    starts, _ = frames.episode_bounds(torch.arange(3))
+    goals = starts[torch.tensor([2, 0, 1, 2])]  # episodes of three different tasks
+    tasks = frames.frame_tasks(goals)
+    assert tasks[0] == tasks[3] and len({tuple(t) for t in tasks}) == 3
+
+    def nll_with(goal_index: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            params, _ = policy.window_mixture({**batch, GOAL_INDEX: goal_index})
+        return -mixture_log_prob(params, batch[ACTION])
+
+    policy.train()
+    torch.manual_seed(3)
+    with torch.no_grad():
+        loss, info = policy({**batch, GOAL_INDEX: goals})
+    torch.manual_seed(3)
+    partner, paired = contrast_partners(tasks)
+    assert paired.all()
+    own, other = nll_with(goals), nll_with(goals[partner])
+    keep = (~batch["action_is_pad"]).float()
+    plain = (own * keep).sum() / keep.sum()
+    term = (torch.nn.functional.softplus(own - other) * keep).sum() / keep.sum()
+    assert not torch.allclose(own, other)  # the other goal changes the actions' likelihood
+    assert torch.isclose(loss, plain + 0.5 * term, rtol=1e-5, atol=1e-5)
+    assert info["action_nll"] == pytest.approx(plain.item(), abs=1e-5)
+    assert info["goal_contrast"] == pytest.approx(term.item(), abs=1e-5)
+    assert info["goal_contrast_gap"] == pytest.approx((((other - own) * keep).sum() / keep.sum()).item(), abs=1e-4)
+    assert info["goal_contrast_pairs"] == 4.0
+    policy.eval()
+    with torch.no_grad():
+        loss, info = policy({**batch, GOAL_INDEX: goals})
+    assert torch.isclose(loss, (nll_with(goals) * keep).sum() / keep.sum(), rtol=1e-5, atol=1e-5)
+    assert "goal_contrast" not in info
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ValueError, match="goal_contrast_weight is the weight"):
+            MimicPlayConfig(goal_contrast_weight=bad)
+    with pytest.raises(ValueError, match="needs use_planner=true"):
+        MimicPlayConfig(goal_contrast_weight=1.0, use_planner=False)
+
+
 def test_wrist_grad_frames_must_fit_the_window():
     with pytest.raises(ValueError, match="wrist_grad_frames must be between 1 and context_length"):
         MimicPlayConfig(context_length=4, wrist_grad_frames=5)

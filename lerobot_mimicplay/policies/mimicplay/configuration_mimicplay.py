@@ -148,6 +148,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # (docs/benchmark.md, "Thirtieth session"). The loss stays a weighted mean.
     episode_start_weight: float = 1.0
     episode_start_frames: int = 40
+    # Training only: the weight w of a goal-contrast term. Each window's actions are scored again with
+    # the plan of another window's goal of another task (same batch), and the loss adds, per position,
+    # w * softplus(NLL_own - NLL_other): it asks the controller to tell its own goal from another
+    # task's by the actions, which a mixture head can otherwise fit without reading the plan
+    # (docs/benchmark.md, "Thirty-first" and "Thirty-second session"). 0: off (the paper).
+    goal_contrast_weight: float = 0.0
     # Diagnostic, not a method: a one-hot of the goal frame's task (its episode's task string) beside
     # the plan in every token. It tells "the controller cannot learn to read a task signal at this
     # budget" apart from "the plan's task part is too small a part of it" (docs/benchmark.md,
@@ -291,6 +297,15 @@ class MimicPlayConfig(PreTrainedConfig):
             raise ValueError(
                 f"episode_start_weight is the loss weight of the first episode_start_frames frames of each episode, "
                 f"a positive number (1: off); got {self.episode_start_weight}."
+            )
+        if not (math.isfinite(self.goal_contrast_weight) and self.goal_contrast_weight >= 0):
+            raise ValueError(
+                f"goal_contrast_weight is the weight of the goal-contrast loss term, a number >= 0 (0: off); "
+                f"got {self.goal_contrast_weight}."
+            )
+        if self.goal_contrast_weight > 0 and not self.use_planner:
+            raise ValueError(
+                "goal_contrast_weight > 0 contrasts latent plans and needs use_planner=true; set it to 0 for GC-BC."
             )
         if self.episode_start_frames < 1:
             raise ValueError(f"episode_start_frames must be >= 1 frame, got {self.episode_start_frames}.")

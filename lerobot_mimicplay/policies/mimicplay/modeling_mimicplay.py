@@ -378,7 +378,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
 
     # ---------------------------------------------------------------------------------- training
     def forward(self, batch: dict[str, Any], reduction: str = "mean") -> tuple[Tensor, dict[str, float]]:
-        params, info = self.window_mixture(batch)
+        contrast = self.training and self.config.goal_contrast_weight > 0  # diagnostics measure the NLL only
+        params, other, info = self._window_mixtures(batch, contrast)
         nll = -mixture_log_prob(params, batch[ACTION])  # (B, T)
         keep = ~batch["action_is_pad"] if "action_is_pad" in batch else torch.ones_like(nll, dtype=torch.bool)
         keep = keep.to(nll.device).float()
@@ -389,6 +390,12 @@ class MimicPlayPolicy(PreTrainedPolicy):
             weight = keep * self._episode_start_weights(batch, nll.shape[1]).to(nll.device)
             per_sample = (nll * weight).sum(1) / weight.sum(1).clamp(min=1e-6)
             loss = (nll * weight).sum() / weight.sum().clamp(min=1e-6)
+        if other is not None:
+            other_params, paired = other
+            term, term_per_sample, gap = goal_contrast_term(nll, -mixture_log_prob(other_params, batch[ACTION]), keep * paired[:, None])
+            loss = loss + self.config.goal_contrast_weight * term
+            per_sample = per_sample + self.config.goal_contrast_weight * term_per_sample
+            info.update(goal_contrast=term.item(), goal_contrast_gap=gap, goal_contrast_pairs=float(paired.sum().item()))
         if self.config.wrist_encoder_train_steps is not None:
             self._count_wrist_training_step()
         return (per_sample if reduction == "none" else loss), info
@@ -409,6 +416,14 @@ class MimicPlayPolicy(PreTrainedPolicy):
         """The action mixture at every position of the batch's windows ((B, T) leading dims), before
         forward's loss; one goal per window (`GOAL_INDEX` or sampled). Public so that a diagnostic can
         set it beside select_action on the same frames (benchmarks/inference_parity.py)."""
+        params, _, info = self._window_mixtures(batch, contrast=False)
+        return params, info
+
+    def _window_mixtures(
+        self, batch: dict[str, Any], contrast: bool
+    ) -> tuple[MixtureParams, tuple[MixtureParams, Tensor] | None, dict[str, float]]:
+        """window_mixture's mixture and, with `contrast`, the same windows' mixture under the plan of a
+        partner window's goal of another task, with the (B,) mask of windows that found a partner."""
         cfg = self.config
         batch = self._with_window_axis(batch)
         wrist = batch[cfg.wrist_image_key]
@@ -433,18 +448,31 @@ class MimicPlayPolicy(PreTrainedPolicy):
             goal_index = sample_goal_indices(index, end, cfg.goal_horizon_min, cfg.goal_horizon_max)
 
         current, goal, encoded = self._window_features(batch, frames, window, goal_index)
-        conditioning = self._conditioning(current, goal[:, None].expand_as(current), batch.get(cfg.effector_key))
-        if cfg.oracle_task_input:
-            conditioning = self._with_oracle_task(conditioning, frames.frame_tasks(goal_index))
+        effector = batch.get(cfg.effector_key)
+        goal_tasks = frames.frame_tasks(goal_index) if (cfg.oracle_task_input or contrast) else []
+
+        def conditioning_for(order: Tensor | None) -> Tensor:  # windows' goals, or those of `order`'s windows
+            goals = goal if order is None else goal[order.to(goal.device)]
+            tasks = goal_tasks if order is None else [goal_tasks[i] for i in order.tolist()]
+            return self._with_oracle_task(self._conditioning(current, goals[:, None].expand_as(current), effector), tasks)
+
         wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
         kept = self._observation_kept(b, wrist_features.device)
-        hidden = self.transformer(self._tokens(wrist_features, batch[cfg.state_key], conditioning, kept))
+        state = batch[cfg.state_key]
+        hidden = self.transformer(self._tokens(wrist_features, state, conditioning_for(None), kept))
         info = {"planner_frames_encoded": float(encoded)}
         if kept is not None:
             info["observation_dropped"] = float(b - kept.sum().item())
         if cfg.wrist_encoder_train_steps is not None:
             info["wrist_frames_encoded"] = float(wrist_encoded)
-        return self.action_head(self.head(hidden)), info
+        other = None
+        if contrast:
+            partner, paired = contrast_partners(goal_tasks)
+            with torch.no_grad():  # a frozen planner's plan needs none; keeps plan statistics to the true pairs
+                other_conditioning = conditioning_for(partner)
+            other_hidden = self.transformer(self._tokens(wrist_features, state, other_conditioning, kept))
+            other = (self.action_head(self.head(other_hidden)), paired.to(hidden.device))
+        return self.action_head(self.head(hidden)), other, info
 
     def _with_window_axis(self, batch: dict[str, Any]) -> dict[str, Any]:
         """The batch with its window images as (B, T, C, H, W). LeRobot's dataset drops the time axis
@@ -788,6 +816,28 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> Tensor:
         """A chunk of one action (B, 1, action_dim); advances the episode state like select_action."""
         return self.select_action(batch)[:, None]
+
+
+def contrast_partners(goal_tasks: list[list[str]], generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+    """For each window, a random other window whose goal's tasks differ from its own, and a (B,) bool
+    mask of the windows that have one (all False when every goal is of one task)."""
+    keys = [tuple(tasks) for tasks in goal_tasks]
+    ids = torch.tensor([keys.index(key) for key in keys])
+    differs = ids[:, None] != ids[None, :]
+    scores = torch.rand(differs.shape, generator=generator).masked_fill(~differs, -1.0)
+    return scores.argmax(1), differs.any(1)
+
+
+def goal_contrast_term(nll_own: Tensor, nll_other: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, float]:
+    """The goal-contrast loss over (B, T) positions with `weight` (padding and unpaired windows 0):
+    the mean of softplus(NLL_own - NLL_other), the logistic loss of picking the own goal over the
+    other by the actions' likelihood; also per window, and the mean gap NLL_other - NLL_own (a log)."""
+    logistic = nn.functional.softplus(nll_own - nll_other)
+    total = weight.sum()
+    term = (logistic * weight).sum() / total.clamp(min=1)
+    per_sample = (logistic * weight).sum(1) / weight.sum(1).clamp(min=1)
+    gap = float(((nll_other - nll_own) * weight).sum() / total.clamp(min=1)) if total > 0 else 0.0
+    return term, per_sample, gap
 
 
 def scaled_max_wait(max_wait: int, scale: float) -> int:
