@@ -103,23 +103,47 @@ def episode_subgoal_counts(dataset_root: Path) -> dict[int, int]:
     return counts
 
 
-def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int,
-             first_frames: int | None = None, after_subgoal: int | None = None) -> dict:
+def open_swap_dataset(policy, dataset_root: Path):
+    """The task dataset as the controller's windows (its delta timestamps), attached as the policy's
+    goal source, with each episode's task and [from, to) frame bounds; at least two tasks, for a swap."""
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.factory import resolve_delta_timestamps
 
-    from lerobot_mimicplay.datagen.dataset_io import SUBGOALS_COMPLETED
-    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
-
-    cfg = policy.config
     probe = LeRobotDataset("local/eval", root=dataset_root)
     task = {e: probe.meta.episodes[e]["tasks"][0] for e in range(probe.meta.total_episodes)}
     if len(set(task.values())) < 2:
         raise ValueError(f"{dataset_root} has episodes of one task only: a goal swap needs at least two tasks.")
-    dataset = LeRobotDataset("local/eval", root=dataset_root, delta_timestamps=resolve_delta_timestamps(cfg, probe.meta))
+    dataset = LeRobotDataset("local/eval", root=dataset_root, delta_timestamps=resolve_delta_timestamps(policy.config, probe.meta))
     policy.attach_dataset(dataset_root)
     bounds = {e: (int(probe.meta.episodes[e]["dataset_from_index"]), int(probe.meta.episodes[e]["dataset_to_index"]))
               for e in range(probe.meta.total_episodes)}
+    return dataset, probe, task, bounds
+
+
+def goal_pairs(policy, pre, dataset, bounds: dict[int, tuple[int, int]], task: dict[int, str], chosen: np.ndarray,
+               batch_size: int, seed: int):
+    """Batches of the chosen windows (through the controller's pre-processor) with each window's own
+    goal (H ~ U[goal_horizon_min, goal_horizon_max] ahead, clamped to its episode) and the swapped
+    one of another task (`swapped_goals`), as dataset frame index tensors."""
+    cfg = policy.config
+    rng = np.random.default_rng(seed)
+    for start in range(0, len(chosen), batch_size):
+        items = [dataset[int(i)] for i in chosen[start : start + batch_size]]
+        batch = pre(torch.utils.data.default_collate(items))
+        index = batch["index"].reshape(-1).numpy()
+        episode = batch["episode_index"].reshape(-1).numpy()
+        end = np.asarray([bounds[int(e)][1] for e in episode])
+        goal = np.minimum(index + rng.integers(cfg.goal_horizon_min, cfg.goal_horizon_max + 1, len(index)), end - 1)
+        yield batch, torch.from_numpy(goal), torch.from_numpy(swapped_goals(goal, episode, bounds, task))
+
+
+def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, seed: int,
+             first_frames: int | None = None, after_subgoal: int | None = None) -> dict:
+    from lerobot_mimicplay.datagen.dataset_io import SUBGOALS_COMPLETED
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
+
+    cfg = policy.config
+    dataset, probe, task, bounds = open_swap_dataset(policy, dataset_root)
     transitions = None
     if after_subgoal is not None:
         if SUBGOALS_COMPLETED not in probe.meta.features:
@@ -128,18 +152,11 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
         completed = np.asarray(probe.hf_dataset.with_format("numpy")[SUBGOALS_COMPLETED]).reshape(-1)
         transitions = subgoal_transitions(completed, bounds, episode_subgoal_counts(dataset_root))
     chosen = window_starts(bounds, windows, first_frames, transitions, after_subgoal)
-    rng = np.random.default_rng(seed)
     nll = {"own goal": [], "other task's goal": []}
-    for start in range(0, len(chosen), batch_size):
-        items = [dataset[int(i)] for i in chosen[start : start + batch_size]]
-        batch = pre(torch.utils.data.default_collate(items))
-        index = batch["index"].reshape(-1).numpy()
-        episode = batch["episode_index"].reshape(-1).numpy()
-        end = np.asarray([bounds[int(e)][1] for e in episode])
-        goal = np.minimum(index + rng.integers(cfg.goal_horizon_min, cfg.goal_horizon_max + 1, len(index)), end - 1)
-        for name, goals in (("own goal", goal), ("other task's goal", swapped_goals(goal, episode, bounds, task))):
+    for batch, own_goals, other_goals in goal_pairs(policy, pre, dataset, bounds, task, chosen, batch_size, seed):
+        for name, goals in (("own goal", own_goals), ("other task's goal", other_goals)):
             with torch.no_grad():
-                per_window, _ = policy({**batch, GOAL_INDEX: torch.from_numpy(goals)}, reduction="none")
+                per_window, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
             nll[name] += per_window.tolist()
     own, other = np.asarray(nll["own goal"]), np.asarray(nll["other task's goal"])
     return {

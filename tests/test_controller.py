@@ -772,3 +772,27 @@ def test_plan_normalization_is_checked():
         MimicPlayConfig(use_planner=False, plan_normalization="layer")  # the bad value first, not "GC-BC has none"
     with pytest.raises(ValueError, match="plan_stats_steps"):
         MimicPlayConfig(plan_stats_steps=0)
+
+
+def test_plan_signal_path_follows_the_goals_change_through_the_layers(robot_demos_root, planner_checkpoint, tmp_path):
+    """The diagnostic's per-stage relative changes: exact on hand-made tensors; end to end, the
+    conditioning and token change with another task's goal and the figures reach the action."""
+    script = load_benchmark("plan_signal_path")
+    own = {"a": torch.tensor([[3.0, 4.0], [0.0, 5.0]]), "b": torch.ones(2, 3)}
+    other = {"a": torch.tensor([[3.0, 4.0], [3.0, 9.0]]), "b": torch.ones(2, 3)}
+    assert script.relative_changes(own, other) == pytest.approx({"a": 0.5, "b": 0.0})  # mean change 2.5 / mean norm 5
+
+    folder = saved_controller_checkpoint(robot_demos_root, planner_checkpoint, tmp_path / "pretrained_model")
+    policy, pre = script.load_controller(folder)
+    result = script.signal_path(policy, pre, robot_demos_root, windows=8, batch_size=4, seed=0, first_frames=None)
+    change = result["relative_change"]
+    assert list(change) == list(script.STAGES) and result["windows"] == 8
+    assert change["conditioning"] > 0 and change["token conditioning part"] > 0 and change["action (heaviest-mode mean)"] > 0
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=5)
+    frames = policy._training_frames()
+    starts, _ = frames.episode_bounds(torch.arange(3))
+    first = script.stage_outputs(policy, batch, starts[torch.tensor([2, 0, 1, 2])])
+    second = script.stage_outputs(policy, batch, starts[torch.tensor([0, 1, 2, 0])])
+    delta_token = second["token"] - first["token"]  # the observation part is the same for both goals
+    assert delta_token.abs().max() > 0
+    torch.testing.assert_close(delta_token, second["token conditioning part"] - first["token conditioning part"], rtol=1e-4, atol=1e-5)
