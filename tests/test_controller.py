@@ -497,6 +497,13 @@ def test_goal_contrast_partners_are_of_another_task():
     assert seen == {1, 3}  # drawn among every window of another task
     _, paired = contrast_partners([["a"], ["a"], ["a"]])
     assert not paired.any()  # one task in the batch: nothing to contrast
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import goal_contrast_term
+
+    nll = torch.randn(3, 4)
+    term, per_window, gap = goal_contrast_term(nll, nll + 2.0, torch.zeros(3, 4))
+    assert term.item() == 0.0 and gap == 0.0 and not per_window.any()  # no pair adds nothing
+    term, _, gap = goal_contrast_term(nll, nll + 2.0, torch.ones(3, 4))
+    assert term.item() == pytest.approx(torch.nn.functional.softplus(torch.tensor(-2.0)).item()) and gap == pytest.approx(2.0)
 
 
 def test_goal_contrast_adds_the_logistic_loss_of_own_against_another_tasks_goal(robot_demos_root, planner_checkpoint):

@@ -836,7 +836,7 @@ def goal_contrast_term(nll_own: Tensor, nll_other: Tensor, weight: Tensor) -> tu
     total = weight.sum()
     term = (logistic * weight).sum() / total.clamp(min=1)
     per_sample = (logistic * weight).sum(1) / weight.sum(1).clamp(min=1)
-    gap = float(((nll_other - nll_own).detach() * weight).sum() / total.clamp(min=1)) if total > 0 else 0.0
+    gap = float(((nll_other - nll_own).detach() * weight).sum() / total.clamp(min=1))  # 0 with no pair
     return term, per_sample, gap
 
 
