@@ -832,11 +832,12 @@ def goal_contrast_term(nll_own: Tensor, nll_other: Tensor, weight: Tensor) -> tu
     """The goal-contrast loss over (B, T) positions with `weight` (padding and unpaired windows 0):
     the mean of softplus(NLL_own - NLL_other), the logistic loss of picking the own goal over the
     other by the actions' likelihood; also per window, and the mean gap NLL_other - NLL_own (a log)."""
-    logistic = nn.functional.softplus(nll_own - nll_other)
-    total = weight.sum()
-    term = (logistic * weight).sum() / total.clamp(min=1)
-    per_sample = (logistic * weight).sum(1) / weight.sum(1).clamp(min=1)
-    gap = float(((nll_other - nll_own).detach() * weight).sum() / total.clamp(min=1))  # 0 with no pair
+    weighted = (nn.functional.softplus(nll_own - nll_other) * weight).sum(1)
+    per_window_weight = weight.sum(1)
+    total = per_window_weight.sum().clamp(min=1)
+    term = weighted.sum() / total
+    per_sample = weighted / per_window_weight.clamp(min=1)
+    gap = float(((nll_other - nll_own).detach() * weight).sum() / total)  # 0 with no pair
     return term, per_sample, gap
 
 
