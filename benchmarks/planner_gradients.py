@@ -4,7 +4,7 @@ The planner's loss is trajectory NLL + kl_weight * KL. LeRobot clips the *total*
 to `optimizer_grad_clip_norm` (10). This prints, per batch, the norm of the trajectory term's
 gradient, of the KL term's, of the total, and the clip's scale factor. It shows how the two terms
 compare. Note that AdamW's per-parameter normalisation cancels a scale common to all gradients, so
-a small clip factor alone does not slow learning (docs/benchmark.md, "Status").
+a small clip factor alone does not slow learning (docs/benchmark.md, "Planner diagnosis").
 
     python benchmarks/planner_gradients.py --planner RUN/planner/checkpoints/002000/pretrained_model \
         --dataset DATA/human_play --kl-dataset DATA/robot_demos

@@ -145,14 +145,14 @@ class MimicPlayConfig(PreTrainedConfig):
     # frames of their episode (1: every position alike, the paper). There the tasks start from the
     # same scene and only the plan tells them apart, but they are a few percent of the positions,
     # so a controller can fit the rest from its wrist view and history and ignore the plan
-    # (docs/benchmark.md, "Thirtieth session"). The loss stays a weighted mean.
+    # (docs/study_journal.md, "Thirtieth session"). The loss stays a weighted mean.
     episode_start_weight: float = 1.0
     episode_start_frames: int = 40
     # Training only: the weight w of a goal-contrast term. Each window's actions are scored again with
     # the plan of another window's goal of another task (same batch), and the loss adds, per position,
     # w * softplus(NLL_own - NLL_other): it asks the controller to tell its own goal from another
     # task's by the actions, which a mixture head can otherwise fit without reading the plan
-    # (docs/benchmark.md, "Thirty-first" and "Thirty-second session"). 0: off (the paper).
+    # (docs/study_journal.md, "Thirty-first" and "Thirty-second session"). 0: off (the paper).
     goal_contrast_weight: float = 0.0
     # Diagnostic, not a method: a one-hot of the goal frame's task (its episode's task string) beside
     # the plan in every token. It tells "the controller cannot learn to read a task signal at this
