@@ -675,6 +675,92 @@ def test_cached_wrist_features_are_the_frozen_encoders_output(robot_demos_root, 
     torch.testing.assert_close(cached, direct, atol=1e-4, rtol=1e-4)
 
 
+def _train_two_steps_and_checkpoint(robot_demos_root, planner_checkpoint, folder, **overrides):
+    """A tiny controller with a frozen wrist encoder whose two training steps fill both feature
+    caches, saved as lerobot-train saves a checkpoint; the batches and their losses."""
+    torch.manual_seed(0)
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), wrist_encoder_train_steps=0, dropout=0.0, **overrides
+    )
+    policy.train()
+    batches = [training_batch(policy, robot_demos_root, batch_size=4, seed=s) for s in (1, 2)]
+    losses = []
+    for seed, batch in enumerate(batches):
+        torch.manual_seed(seed)
+        losses.append(policy(batch)[0].item())
+    policy.save_pretrained(folder)
+    return policy, batches, losses
+
+
+def _resumed(folder, robot_demos_root):
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata(f"local/{robot_demos_root.name}", root=robot_demos_root)
+    policy = MimicPlayPolicy.from_pretrained(folder, dataset_meta=meta)
+    policy.train()
+    return policy
+
+
+def test_a_checkpoints_feature_caches_are_saved_beside_it_and_read_back_on_resume(
+    robot_demos_root, planner_checkpoint, tmp_path, caplog
+):
+    folder = tmp_path / "run" / "checkpoints" / "000002" / "pretrained_model"
+    trained, batches, losses = _train_two_steps_and_checkpoint(robot_demos_root, planner_checkpoint, folder)
+    caches = folder.parent / "feature_cache"
+    assert sorted(p.name for p in caches.iterdir()) == ["planner.safetensors", "wrist.safetensors"]
+    trained.save_pretrained(tmp_path / "exported")  # not a training checkpoint: no caches, same model files
+    assert not (tmp_path / "feature_cache").exists()
+    assert sorted(p.name for p in folder.iterdir()) == sorted(p.name for p in (tmp_path / "exported").iterdir())
+
+    with caplog.at_level(logging.INFO, logger="lerobot_mimicplay"):
+        resumed = _resumed(folder, robot_demos_root)
+        for seed, batch in enumerate(batches):
+            torch.manual_seed(seed)
+            loss, info = resumed(batch)
+            assert info["planner_frames_encoded"] == 0 and info["wrist_frames_encoded"] == 0  # all from the files
+            assert loss.item() == pytest.approx(losses[seed], rel=1e-5, abs=1e-5)
+    assert "planner feature cache resumed" in caplog.text and "wrist feature cache resumed" in caplog.text
+    for name, cache in (("planner", resumed._caches), ("wrist", resumed._wrist_caches)):
+        before = (trained._caches if name == "planner" else trained._wrist_caches)[str(robot_demos_root)]
+        torch.testing.assert_close(next(iter(cache.values())).features, before.features)
+
+
+def test_a_feature_cache_that_no_longer_matches_is_not_used(robot_demos_root, planner_checkpoint, tmp_path, caplog):
+    from safetensors.torch import load_file, save_file
+
+    folder = tmp_path / "run" / "checkpoints" / "000002" / "pretrained_model"
+    _, batches, _ = _train_two_steps_and_checkpoint(robot_demos_root, planner_checkpoint, folder)
+    path = folder.parent / "feature_cache" / "planner.safetensors"
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as file:
+        metadata = file.metadata()
+    tensors = load_file(path)
+    save_file({"index": tensors["index"], "features": tensors["features"] + 0.5}, str(path), metadata)  # other weights
+    with caplog.at_level(logging.INFO, logger="lerobot_mimicplay"):
+        resumed = _resumed(folder, robot_demos_root)
+        torch.manual_seed(0)
+        _, info = resumed(batches[0])
+    assert info["planner_frames_encoded"] > 0 and info["wrist_frames_encoded"] == 0
+    assert "planner feature cache starts empty" in caplog.text and "encode differently now" in caplog.text
+
+    other = tmp_path / "other_demos"
+    shutil.copytree(robot_demos_root, other)  # the same frames under another folder: made for another dataset
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="lerobot_mimicplay"):
+        elsewhere = _resumed(folder, other)
+        torch.manual_seed(0)
+        _, info = elsewhere(training_batch(elsewhere, other, batch_size=4, seed=1))
+    assert info["planner_frames_encoded"] > 0 and info["wrist_frames_encoded"] > 0
+    assert "made for another dataset or model" in caplog.text
+
+
+def test_persist_feature_caches_false_writes_none(robot_demos_root, planner_checkpoint, tmp_path):
+    folder = tmp_path / "run" / "checkpoints" / "000002" / "pretrained_model"
+    _train_two_steps_and_checkpoint(robot_demos_root, planner_checkpoint, folder, persist_feature_caches=False)
+    assert (folder / "model.safetensors").is_file() and not (folder.parent / "feature_cache").exists()
+
+
 def test_frozen_wrist_encoder_settings_are_checked():
     with pytest.raises(ValueError, match="wrist_encoder_train_steps must be >= 0"):
         MimicPlayConfig(wrist_encoder_train_steps=-1)

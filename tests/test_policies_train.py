@@ -148,6 +148,10 @@ def test_lerobot_train_runs_both_stages(tmp_path, console_script, human_play_roo
         [console_script("lerobot-train"), f"--config_path={folder / 'train_config.json'}", "--resume=true", "--steps=4"]
     )
     assert re.search(r"step:4 .*? loss:", log) and (controller_out / "checkpoints" / "000004").is_dir()
+    # The checkpoint's feature caches (beside pretrained_model) spared the resumed run encoding its frames.
+    caches = controller_out / "checkpoints" / "000003" / "feature_cache"
+    assert sorted(p.name for p in caches.iterdir()) == ["planner.safetensors", "wrist.safetensors"]
+    assert "planner feature cache resumed" in log and "wrist feature cache resumed" in log, log[-3000:]
     from safetensors.torch import load_file
 
     before, after = (

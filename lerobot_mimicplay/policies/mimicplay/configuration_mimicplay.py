@@ -184,6 +184,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # "cache": per dataset frame, kept across steps; "batch": once per unique frame of a batch;
     # "none": recomputed for every window position and goal (the straightforward version).
     planner_feature_reuse: str = "cache"
+    # Training only: write those per-frame caches (and the frozen wrist encoder's,
+    # `wrist_encoder_train_steps`) beside each LeRobot checkpoint, in `checkpoints/N/feature_cache/`
+    # (not in `pretrained_model`), and read them back on --resume once a few frames encode to what
+    # they hold, so a resumed run does not encode every frame again. Size: frames x views x feature dim
+    # x 4 bytes (the study's 37570 frames: 19 MB planner, 10 MB wrist per checkpoint).
+    persist_feature_caches: bool = True
 
     # Video prompting at inference: a prompt dataset (robot or human videos tagged with task
     # strings). The prompt index follows the robot's progress: the prompt frame whose effector

@@ -42,7 +42,7 @@ from lerobot_mimicplay.policies.common.bf16_inference import Bf16Copy, GroupedEn
 from lerobot_mimicplay.policies.mimicplay_planner.modeling_mimicplay_planner import LatentPlanner, mlp, module_key
 
 from .configuration_mimicplay import MimicPlayConfig
-from .feature_cache import FrameFeatureCache, first_positions
+from .feature_cache import FrameFeatureCache, checkpoint_cache_folder, first_positions
 from .gpt import CausalTransformer
 from .plan_normalizer import PlanStandardizer
 from .planner_checkpoint import freeze, load_planner, planner_config_from_dict, planner_config_to_dict
@@ -52,6 +52,7 @@ from .prompting import PromptLibrary, PromptProgress, prompt_time_scale
 logger = logging.getLogger(__name__)
 
 ENCODE_CHUNK = 64  # frames per encoder call when encoding many frames without gradients
+CACHE_CHECK_FRAMES = 8  # frames of a saved feature cache encoded again before a resumed run trusts it
 # Optional batch entry: the goal frame (dataset index) of each window, instead of sampling one.
 # For diagnostics (benchmarks/controller_goal_use.py swaps goals between tasks); training samples.
 GOAL_INDEX = "mimicplay.goal_index"
@@ -126,6 +127,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self._train_repo_id: str | None = None
         self._train_frames: DatasetFrames | None = None
         self._caches: dict[str, FrameFeatureCache] = {}
+        self._resume_caches_from: Path | None = None  # a training checkpoint's feature_cache folder
         self._wrist_caches: dict[str, FrameFeatureCache] = {}  # frozen wrist encoder's features per frame
         self._frozen_wrist: dict[str, nn.Module] = {}  # its fused copy (a dict: not a submodule, not saved)
         self._prompts: PromptLibrary | None = None
@@ -196,6 +198,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
                 "'standard', nor the other way round): leave --policy.plan_normalization as the run was trained, "
                 "or start a new run."
             ) from err
+        policy._resume_caches_from = checkpoint_cache_folder(path) if path.exists() else None
         norm = policy.plan_normalizer
         if norm is not None and norm.gathering:
             logger.warning(
@@ -522,7 +525,7 @@ class MimicPlayPolicy(PreTrainedPolicy):
         b, t = window.shape
         key = str(frames.root)
         if key not in self._wrist_caches:
-            self._wrist_caches[key] = FrameFeatureCache(frames.index_capacity, 1, self.config.image_feature_dim, wrist.device)
+            self._wrist_caches[key] = self._new_cache("wrist", frames, 1, self.config.image_feature_dim, wrist.device)
         cache = self._wrist_caches[key]
         flat = window.flatten()
         todo = cache.missing(flat)
@@ -618,10 +621,56 @@ class MimicPlayPolicy(PreTrainedPolicy):
     def _cache_for(self, frames: DatasetFrames, device: torch.device) -> FrameFeatureCache:
         key = str(frames.root)
         if key not in self._caches:
-            self._caches[key] = FrameFeatureCache(
-                frames.index_capacity, len(self.conditioning_keys), self.view_feature_dim, device
-            )
+            self._caches[key] = self._new_cache("planner", frames, len(self.conditioning_keys), self.view_feature_dim, device)
         return self._caches[key]
+
+    # ------------------------------------------------------------------- persisted feature caches
+    def _new_cache(self, kind: str, frames: DatasetFrames, views: int, dim: int, device: torch.device) -> FrameFeatureCache:
+        """An empty cache, or (a run resumed from a training checkpoint, `persist_feature_caches`)
+        the one saved with that checkpoint, once a few of its frames encode to what it holds."""
+        folder = self._resume_caches_from
+        if folder is None or not self.config.persist_feature_caches:
+            return FrameFeatureCache(frames.index_capacity, views, dim, device)
+        cache, why = FrameFeatureCache.load(folder / f"{kind}.safetensors", frames.index_capacity, views, dim, str(frames.root), device)
+        if cache is not None and (stale := self._stale_cache_problem(kind, cache, frames, device)):
+            cache, why = None, stale
+        if cache is None:
+            logger.info("mimicplay: the %s feature cache starts empty: %s.", kind, why)
+            return FrameFeatureCache(frames.index_capacity, views, dim, device)
+        logger.info("mimicplay: %s feature cache resumed: %s.", kind, why)
+        return cache
+
+    def _stale_cache_problem(self, kind: str, cache: FrameFeatureCache, frames: DatasetFrames, device: torch.device) -> str | None:
+        """Why a saved cache is not this run's (its frames encode otherwise now: other weights, or the
+        dataset rewritten in place), or None. Checks up to CACHE_CHECK_FRAMES frames spread over it."""
+        stored = cache.stored_index()
+        if len(stored) == 0:
+            return None
+        picks = stored[torch.linspace(0, len(stored) - 1, min(CACHE_CHECK_FRAMES, len(stored))).round().long().unique()]
+        with torch.no_grad():
+            if kind == "wrist":
+                fresh = self._frozen_wrist_encoder()(frames.images(self.config.wrist_image_key, picks).to(device))[:, None]
+            else:
+                fresh = self._encode_frames(picks, {}, torch.zeros(0, dtype=torch.long), frames, device)
+        saved = cache.lookup(picks).to(fresh.device, fresh.dtype)
+        if torch.allclose(fresh, saved, rtol=1e-3, atol=1e-4):
+            return None
+        worst = (fresh - saved).abs().max().item()
+        return f"its frames encode differently now (largest difference {worst:.3g} over {len(picks)} frames checked)"
+
+    def _save_pretrained(self, save_directory: Path, state_dict: dict[str, Tensor] | None = None) -> None:
+        """The model as LeRobot saves it; in a training checkpoint also the feature caches of the
+        training dataset, beside `pretrained_model` (`persist_feature_caches`)."""
+        super()._save_pretrained(save_directory, state_dict)
+        folder = checkpoint_cache_folder(save_directory)
+        if folder is None or not self.config.persist_feature_caches or self._train_frames is None:
+            return
+        source = str(self._train_frames.root)
+        caches = {"planner": self._caches.get(source), "wrist": self._wrist_caches.get(source)}
+        for kind, cache in caches.items():
+            if cache is not None and bool(cache.filled.any()):
+                folder.mkdir(exist_ok=True)
+                cache.save(folder / f"{kind}.safetensors", source)
 
     # --------------------------------------------------------------------------------- inference
     def _prompt_library(self) -> PromptLibrary:
