@@ -737,12 +737,14 @@ def test_a_feature_cache_that_no_longer_matches_is_not_used(robot_demos_root, pl
         metadata = file.metadata()
     tensors = load_file(path)
     save_file({"index": tensors["index"], "features": tensors["features"] + 0.5}, str(path), metadata)  # other weights
+    (path.parent / "wrist.safetensors").write_bytes(b"not a safetensors file")  # unreadable
     with caplog.at_level(logging.INFO, logger="lerobot_mimicplay"):
         resumed = _resumed(folder, robot_demos_root)
         torch.manual_seed(0)
         _, info = resumed(batches[0])
-    assert info["planner_frames_encoded"] > 0 and info["wrist_frames_encoded"] == 0
+    assert info["planner_frames_encoded"] > 0 and info["wrist_frames_encoded"] > 0
     assert "planner feature cache starts empty" in caplog.text and "encode differently now" in caplog.text
+    assert "wrist feature cache starts empty" in caplog.text and "cannot be read" in caplog.text
 
     other = tmp_path / "other_demos"
     shutil.copytree(robot_demos_root, other)  # the same frames under another folder: made for another dataset

@@ -24,12 +24,17 @@ from pathlib import Path
 
 import torch
 from lerobot.utils.constants import CHECKPOINTS_DIR, PRETRAINED_MODEL_DIR
-from safetensors import safe_open
+from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 from torch import Tensor
 
 CACHE_FOLDER = "feature_cache"
 CACHE_FORMAT = "1"
+
+
+def cache_metadata(source: str, capacity: int, views: int, dim: int) -> dict[str, str]:
+    """What a cache file says it was made for: the dataset folder and the cache's shape."""
+    return {"format": CACHE_FORMAT, "source": source, "capacity": str(capacity), "views": str(views), "dim": str(dim)}
 
 
 def checkpoint_cache_folder(pretrained_dir: str | Path) -> Path | None:
@@ -87,8 +92,7 @@ class FrameFeatureCache:
         """Write the stored frames' features for the dataset folder `source`; atomically (a new
         file replaces the old one whole), so an interrupted save leaves the previous file."""
         index = self.stored_index()
-        capacity, views, dim = self.features.shape
-        metadata = {"format": CACHE_FORMAT, "source": source, "capacity": str(capacity), "views": str(views), "dim": str(dim)}
+        metadata = cache_metadata(source, *self.features.shape)
         partial = path.with_name(path.name + ".partial")
         save_file({"index": index, "features": self.features[index.to(self.features.device)].cpu().contiguous()}, str(partial), metadata)
         os.replace(partial, path)
@@ -101,14 +105,17 @@ class FrameFeatureCache:
         and a sentence saying which (for the log)."""
         if not path.is_file():
             return None, f"no cache file {path}"
-        with safe_open(str(path), framework="pt") as file:
-            metadata = file.metadata() or {}
-            wanted = {"format": CACHE_FORMAT, "source": source, "capacity": str(capacity), "views": str(views), "dim": str(dim)}
-            differing = {k: (metadata.get(k), v) for k, v in wanted.items() if metadata.get(k) != v}
-            if differing:
-                found = ", ".join(f"{k} {got!r} (this run: {want!r})" for k, (got, want) in differing.items())
-                return None, f"{path} was made for another dataset or model: {found}"
-            index, features = file.get_tensor("index").long(), file.get_tensor("features")
+        try:
+            with safe_open(str(path), framework="pt") as file:
+                metadata = file.metadata() or {}
+                wanted = cache_metadata(source, capacity, views, dim)
+                differing = {k: (metadata.get(k), v) for k, v in wanted.items() if metadata.get(k) != v}
+                if differing:
+                    found = ", ".join(f"{k} {got!r} (this run: {want!r})" for k, (got, want) in differing.items())
+                    return None, f"{path} was made for another dataset or model: {found}"
+                index, features = file.get_tensor("index").long(), file.get_tensor("features")
+        except (OSError, SafetensorError) as err:  # unreadable: encode again rather than stop the run
+            return None, f"{path} cannot be read ({err})"
         cache = cls(capacity, views, dim, device)
         cache.store(index, features)
         return cache, f"{len(index)} of {capacity} frames' features read from {path}"
