@@ -22,18 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
-from lerobot_mimicplay.constants import OBS_EFFECTOR_POSITION, ROBOT_ACTION
-from lerobot_mimicplay.datagen.dataset_io import load_mimicplay_meta
+from lerobot_mimicplay.constants import DATA_KIND_ROBOT_DEMOS, OBS_EFFECTOR_POSITION, ROBOT_ACTION
+from lerobot_mimicplay.datagen.dataset_io import frame_table, load_mimicplay_meta
 from lerobot_mimicplay.envs.controller import ControlLimits
 
 
 def load_episodes(root: Path) -> tuple[dict[str, dict], dict[int, dict[str, np.ndarray]]]:
     """Episode records by job name (meta/mimicplay.json) and per-episode actions and effector positions."""
-    import pandas as pd
-
-    records = {e["job"]: e for e in load_mimicplay_meta(root, kind="robot_demos")["episodes"]}
-    frames = pd.concat([pd.read_parquet(f) for f in sorted((root / "data").glob("*/*.parquet"))])
-    frames = frames.sort_values(["episode_index", "frame_index"])
+    records = {e["job"]: e for e in load_mimicplay_meta(root, kind=DATA_KIND_ROBOT_DEMOS)["episodes"]}
+    frames = frame_table(root).sort_values(["episode_index", "frame_index"])
     series = {}
     for episode, group in frames.groupby("episode_index"):
         series[int(episode)] = {

@@ -39,9 +39,9 @@ RIDGE = 1e-3
 
 def load_start_frames(root: Path, first_frames: int) -> dict[str, np.ndarray]:
     """Actions, states, position bins, task and episode of the first frames of every episode."""
-    import pandas as pd
+    from lerobot_mimicplay.datagen.dataset_io import frame_table
 
-    frames = pd.concat([pd.read_parquet(f) for f in sorted((root / "data").glob("*/*.parquet"))])
+    frames = frame_table(root)
     frames = frames[frames["frame_index"] < first_frames]
     if frames.empty:
         raise ValueError(f"{root} has no frames: is it a LeRobotDataset folder (data/*/*.parquet)?")

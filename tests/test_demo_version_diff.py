@@ -71,3 +71,10 @@ def test_compare_refuses_datasets_without_shared_jobs(monkeypatch):
     monkeypatch.setattr(diff, "load_episodes", lambda root: ({f"{root}-job": {}}, {}))
     with pytest.raises(ValueError, match="share no jobs"):
         diff.compare("A", "B", 1e-6, 0.25, 0.2)
+
+
+def test_frame_table_names_a_folder_that_is_not_a_dataset(tmp_path):
+    from lerobot_mimicplay.datagen.dataset_io import frame_table
+
+    with pytest.raises(ValueError, match=r"no frames: is it a LeRobotDataset folder"):
+        frame_table(tmp_path)

@@ -53,6 +53,17 @@ def robot_demo_features(height: int, width: int, use_videos: bool = True) -> dic
     }
 
 
+def frame_table(root: str | Path):
+    """Every frame of a LeRobotDataset folder as one pandas table (its `data/*/*.parquet` files): the
+    low-dimensional columns of whole episodes for an analysis, without LeRobot's loader or video."""
+    import pandas as pd
+
+    files = sorted((Path(root).expanduser() / "data").glob("*/*.parquet"))
+    if not files:
+        raise ValueError(f"{root} has no frames: is it a LeRobotDataset folder (data/*/*.parquet)?")
+    return pd.concat([pd.read_parquet(f) for f in files])
+
+
 def mimicplay_meta_path(root: str | Path) -> Path:
     return Path(root).expanduser() / MIMICPLAY_META_FILE
 
