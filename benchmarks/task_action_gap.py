@@ -44,7 +44,7 @@ def load_start_frames(root: Path, first_frames: int) -> dict[str, np.ndarray]:
     frames = frame_table(root)
     frames = frames[frames["frame_index"] < first_frames]
     if frames.empty:
-        raise ValueError(f"{root} has no frames: is it a LeRobotDataset folder (data/*/*.parquet)?")
+        raise ValueError(f"{root} has no frames with frame_index below {first_frames}: pass --first-frames 1 or more")
     stats = json.loads((root / "meta" / "stats.json").read_text())
 
     def normalised(key: str) -> np.ndarray:
