@@ -48,6 +48,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"  latent plan, unstandardised: RMS norm {spread['rms_norm']:.3g}, between task means "
               f"{spread['between_task_means']:.3g}, within a task {spread['within_task']:.3g} "
               f"(ratio {ratio_text(spread['between_over_within'])})")
+        print("    distance to the own task's mean, median / max: " + ", ".join(
+            f"{task} {d['median']:.3g} / {d['max']:.3g}" for task, d in spread["within_by_task"].items()))
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"planner": str(args.planner), "results": results}, indent=2) + "\n")

@@ -221,6 +221,11 @@ def test_task_spread_measures_separation_at_the_features_own_scale():
     spread = task_spread(np.array([[0.0, 1.0], [0.0, -1.0], [3.0, 1.0], [3.0, -1.0]]), labels)
     assert spread["between_task_means"] == pytest.approx(3.0) and spread["within_task"] == pytest.approx(1.0)
     assert spread["between_over_within"] == pytest.approx(3.0) and spread["rms_norm"] == pytest.approx(np.sqrt(5.5))
+    assert spread["within_by_task"] == {"a": {"median": pytest.approx(1.0), "max": pytest.approx(1.0)},
+                                        "b": {"median": pytest.approx(1.0), "max": pytest.approx(1.0)}}
+    far = task_spread(np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 8.0], [5.0, 0.0], [5.0, 0.0]]),
+                      ["a", "a", "a", "a", "b", "b"])
+    assert far["within_by_task"]["a"] == {"median": pytest.approx(2.0), "max": pytest.approx(6.0)}
     with pytest.raises(ValueError, match="one label per feature row"):
         task_spread(np.zeros((3, 2)), labels)
     assert task_spread(np.zeros((4, 2)), labels)["between_over_within"] is None
