@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The P_kl1 check of docs/study_journal.md (38th/39th sessions): remakes the version-1 data (needs a
+# clone at /work/gen_v1 with benchmarks/generator_v1.patch applied) and the human play, trains P_kl1 and
+# its controller, measures the goal gap. Resumable: each finished part leaves a DONE/STUDY_DONE file.
+set -uo pipefail
+cd /work/main
+BIN=/work/main/.venv/bin
+T() { date '+%H:%M:%S'; }
+if [ ! -f /work/data/human_play/STUDY_DONE ]; then
+  echo "$(T) human play"; $BIN/mimicplay-generate human-play --root /work/data/human_play --minutes 10 --seed 0 --image-size 84 && touch /work/data/human_play/STUDY_DONE || exit 1
+fi
+if [ ! -f /work/data_v1/robot_demos/STUDY_DONE ]; then
+  echo "$(T) v1 robot demos"; PYTHONPATH=/work/gen_v1 $BIN/mimicplay-generate robot-demos --root /work/data_v1/robot_demos --tasks task_1,task_2,task_3 --episodes-per-task 20 --seed 0 --image-size 84 --shard-cache /work/data_v1/robot_demo_shards --workers 2 && touch /work/data_v1/robot_demos/STUDY_DONE || exit 1
+fi
+if [ ! -f /work/data_v1/prompts/STUDY_DONE ]; then
+  echo "$(T) v1 robot prompts"; PYTHONPATH=/work/gen_v1 $BIN/mimicplay-generate prompts --root /work/data_v1/prompts --sources robot --seed 50000 --image-size 84 && touch /work/data_v1/prompts/STUDY_DONE || exit 1
+fi
+P=/work/check_kl1/planner
+if [ ! -f $P/DONE ]; then
+  echo "$(T) planner P_kl1"
+  if [ -d $P/checkpoints/last ]; then
+    $BIN/lerobot-train --config_path=$P/checkpoints/last/pretrained_model/train_config.json --resume=true || exit 1
+  else
+    rm -rf $P
+    $BIN/lerobot-train --config_path=configs/policy/planner_cpu.json --dataset.repo_id=local/human_play --dataset.root=/work/data/human_play --output_dir=$P --seed=0 --policy.push_to_hub=false --policy.kl_robot_dataset_root=/work/data_v1/robot_demos --job_name=planner_kl1 || exit 1
+  fi
+  touch $P/DONE
+fi
+C=/work/check_kl1/controller
+if [ ! -f $C/DONE ]; then
+  echo "$(T) controller on P_kl1"
+  if [ -d $C/checkpoints/last ]; then
+    $BIN/lerobot-train --config_path=$C/checkpoints/last/pretrained_model/train_config.json --resume=true || exit 1
+  else
+    rm -rf $C
+    $BIN/lerobot-train --config_path=configs/policy/controller_cpu_v2.json --dataset.repo_id=local/robot_demos --dataset.root=/work/data_v1/robot_demos --output_dir=$C --seed=0 --policy.push_to_hub=false --policy.planner_path=$P/checkpoints/003000/pretrained_model --policy.prompt_dataset_root=/work/data_v1/prompts/robot --job_name=controller_kl1 || exit 1
+  fi
+  touch $C/DONE
+fi
+for s in 003000 001000 002000; do
+  out=/work/logs/goal_use_check_kl1_step$s.json
+  [ -f $out ] && continue
+  echo "$(T) goal use $s"
+  $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/prompts/robot --dataset /work/data_v1/robot_demos --first-frames 40 --windows 120 --json $out
+done
+echo "$(T) chain done"
