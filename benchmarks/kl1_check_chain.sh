@@ -15,28 +15,23 @@ fi
 if [ ! -f /work/data_v1/prompts/STUDY_DONE ]; then
   echo "$(T) v1 robot prompts"; PYTHONPATH=/work/gen_v1 $BIN/mimicplay-generate prompts --root /work/data_v1/prompts --sources robot --seed 50000 --image-size 84 && touch /work/data_v1/prompts/STUDY_DONE || exit 1
 fi
+# Train into DIR unless DIR/DONE exists: resume from its last checkpoint, else start fresh with the arguments.
+train() {
+  local dir=$1 label=$2; shift 2
+  [ -f $dir/DONE ] && return 0
+  echo "$(T) $label"
+  if [ -d $dir/checkpoints/last ]; then
+    $BIN/lerobot-train --config_path=$dir/checkpoints/last/pretrained_model/train_config.json --resume=true || exit 1
+  else
+    rm -rf $dir
+    $BIN/lerobot-train --output_dir=$dir --seed=0 --policy.push_to_hub=false "$@" || exit 1
+  fi
+  touch $dir/DONE
+}
 P=/work/check_kl1/planner
-if [ ! -f $P/DONE ]; then
-  echo "$(T) planner P_kl1"
-  if [ -d $P/checkpoints/last ]; then
-    $BIN/lerobot-train --config_path=$P/checkpoints/last/pretrained_model/train_config.json --resume=true || exit 1
-  else
-    rm -rf $P
-    $BIN/lerobot-train --config_path=configs/policy/planner_cpu.json --dataset.repo_id=local/human_play --dataset.root=/work/data/human_play --output_dir=$P --seed=0 --policy.push_to_hub=false --policy.kl_robot_dataset_root=/work/data_v1/robot_demos --job_name=planner_kl1 || exit 1
-  fi
-  touch $P/DONE
-fi
+train $P "planner P_kl1" --config_path=configs/policy/planner_cpu.json --dataset.repo_id=local/human_play --dataset.root=/work/data/human_play --policy.kl_robot_dataset_root=/work/data_v1/robot_demos --job_name=planner_kl1
 C=/work/check_kl1/controller
-if [ ! -f $C/DONE ]; then
-  echo "$(T) controller on P_kl1"
-  if [ -d $C/checkpoints/last ]; then
-    $BIN/lerobot-train --config_path=$C/checkpoints/last/pretrained_model/train_config.json --resume=true || exit 1
-  else
-    rm -rf $C
-    $BIN/lerobot-train --config_path=configs/policy/controller_cpu_v2.json --dataset.repo_id=local/robot_demos --dataset.root=/work/data_v1/robot_demos --output_dir=$C --seed=0 --policy.push_to_hub=false --policy.planner_path=$P/checkpoints/003000/pretrained_model --policy.prompt_dataset_root=/work/data_v1/prompts/robot --job_name=controller_kl1 || exit 1
-  fi
-  touch $C/DONE
-fi
+train $C "controller on P_kl1" --config_path=configs/policy/controller_cpu_v2.json --dataset.repo_id=local/robot_demos --dataset.root=/work/data_v1/robot_demos --policy.planner_path=$P/checkpoints/003000/pretrained_model --policy.prompt_dataset_root=/work/data_v1/prompts/robot --job_name=controller_kl1
 for s in 003000 001000 002000; do
   out=/work/logs/goal_use_check_kl1_step$s.json
   [ -f $out ] && continue
