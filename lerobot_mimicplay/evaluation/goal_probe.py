@@ -53,31 +53,30 @@ def linear_probe_accuracy(features: np.ndarray, labels: list[str], groups: np.nd
     return float(np.mean(scores))
 
 
-def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, float]:
+def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, Any]:
     """How far apart the tasks lie in the raw (unstandardised) feature space, as the next network
     layer first sees them: the RMS norm of the features, the RMS distance between the task means
     and the RMS distance of each row to its own task's mean (and per task its median and largest).
-    The probe standardises every
-    dimension, so it reads a difference however small; a controller's linear layer, trained from
-    scratch beside other inputs, sees it at its own scale."""
+    The probe standardises every dimension, so it reads a difference however small; a controller's
+    linear layer, trained from scratch beside other inputs, sees it at its own scale."""
     features = np.asarray(features, dtype=np.float64)
     if len(features) != len(labels) or len(features) == 0:
         raise ValueError(f"task_spread needs one label per feature row and at least one row; got {len(features)} rows "
                          f"and {len(labels)} labels.")
     tasks = sorted(set(labels))
-    means = {t: features[[label == t for label in labels]].mean(0) for t in tasks}
+    rows_of = {t: np.array([label == t for label in labels]) for t in tasks}
+    means = {t: features[rows_of[t]].mean(0) for t in tasks}
     pairs = [(a, b) for i, a in enumerate(tasks) for b in tasks[i + 1 :]]
     between = float(np.sqrt(np.mean([np.sum((means[a] - means[b]) ** 2) for a, b in pairs]))) if pairs else 0.0
     distance = np.array([np.linalg.norm(row - means[label]) for row, label in zip(features, labels)])
     within = float(np.sqrt(np.mean(distance**2)))
-    task_rows = {t: distance[[label == t for label in labels]] for t in tasks}
     return {
         "rms_norm": float(np.sqrt(np.mean(np.sum(features**2, axis=1)))),
         "between_task_means": between,
         "within_task": within,
         "between_over_within": between / within if within > 0 else None,  # None: every task is one point
         # The RMS hides the shape: a few far rows, or a task split into groups (median near max).
-        "within_by_task": {t: {"median": float(np.median(d)), "max": float(d.max())} for t, d in task_rows.items()},
+        "within_by_task": {t: {"median": float(np.median(d)), "max": float(d.max())} for t, d in ((t, distance[rows_of[t]]) for t in tasks)},
     }
 
 
