@@ -485,6 +485,46 @@ def test_oracle_task_input_appends_the_goal_tasks_one_hot(robot_demos_root, plan
         MimicPlayConfig(oracle_tasks=["a", "a"])
 
 
+def test_conditioning_to_head_gives_the_head_each_positions_plan(robot_demos_root, planner_checkpoint, tmp_path):
+    """The head's extra input is the conditioning of the same position, so the plan reaches the
+    action even where the transformer's output does not change; saved and loaded with the policy."""
+    from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import GOAL_INDEX
+
+    torch.manual_seed(0)
+    plain = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint))
+    policy = tiny_controller_policy(
+        robot_demos_root, planner_path=str(planner_checkpoint), conditioning_to_head=True, dropout=0.0
+    )
+    plan_dim = policy.planner.config.latent_plan_dim
+    first = policy.head[0]
+    assert first.in_features == plain.head[0].in_features + plan_dim
+    token_inputs: list[torch.Tensor] = []
+    head_inputs: list[torch.Tensor] = []
+    policy.token.register_forward_pre_hook(lambda module, args: token_inputs.append(args[0].clone()))
+    first.register_forward_pre_hook(lambda module, args: head_inputs.append(args[0].clone()))
+    policy.eval()
+    batch = training_batch(policy, robot_demos_root, batch_size=4, seed=5)
+    frames = policy._training_frames()
+    starts, _ = frames.episode_bounds(torch.arange(3))
+    goals = starts[torch.tensor([2, 0, 1, 2])]
+    with torch.no_grad():
+        own, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
+    assert torch.equal(head_inputs[-1][..., -plan_dim:], token_inputs[-1][..., -plan_dim:])  # c_t, position by position
+    with torch.no_grad():
+        policy.transformer.register_forward_hook(lambda module, args, out: torch.zeros_like(out))
+        blind, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
+        other, _ = policy({**batch, GOAL_INDEX: goals.flip(0)}, reduction="none")
+    assert not torch.allclose(blind, other)  # with the transformer's output fixed, the goal still moves the action
+    policy.train()
+    loss, _ = policy(batch)
+    loss.backward()
+    assert first.weight.grad[:, -plan_dim:].abs().sum() > 0
+    policy.eval()
+    policy.save_pretrained(tmp_path / "to_head")
+    loaded = MimicPlayPolicy.from_pretrained(tmp_path / "to_head")
+    assert loaded.config.conditioning_to_head and loaded.head[0].in_features == first.in_features
+
+
 def test_goal_contrast_partners_are_of_another_task():
     from lerobot_mimicplay.policies.mimicplay.modeling_mimicplay import contrast_partners
 

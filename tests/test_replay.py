@@ -93,14 +93,17 @@ def jumping_goal(self, effector):
     return goal
 
 
+@pytest.mark.parametrize("conditioning_to_head", [False, True])
 @pytest.mark.parametrize("history_goal", ["per_step", "current"])
 def test_history_goal_current_gives_every_token_this_steps_goal_as_training_does(
-    robot_demos_root, planner_checkpoint, monkeypatch, history_goal
+    robot_demos_root, planner_checkpoint, monkeypatch, history_goal, conditioning_to_head
 ):
     from lerobot_mimicplay.policies.mimicplay.prompting import PromptProgress
 
     monkeypatch.setattr(PromptProgress, "next_goal", jumping_goal)
-    policy = controller(robot_demos_root, planner_checkpoint, history_goal=history_goal)
+    policy = controller(
+        robot_demos_root, planner_checkpoint, history_goal=history_goal, conditioning_to_head=conditioning_to_head
+    )
     pre, dataset = replay_setup(policy, robot_demos_root)
     replay = replay_episode(policy, pre, dataset, episode=0, batch_size=16)
     assert replay.summary()["goals_distinct"] == 2

@@ -168,6 +168,12 @@ class MimicPlayConfig(PreTrainedConfig):
     # part is small beside what all tasks share (docs/policies.md, "Plan standardisation").
     plan_normalization: str = "none"
     plan_stats_steps: int = 100
+    # The action head's input: the transformer's output alone (false, the paper) or with the step's
+    # conditioning c_t beside it (the plan as the token reads it, with the oracle one-hot if on). A
+    # path from the plan to the action that the transformer's residual stream cannot dilute: in
+    # every arm measured, two thirds of the goal's change in the token were gone by the transformer's
+    # output (docs/study_journal.md, "Thirty-second" and "Fortieth session").
+    conditioning_to_head: bool = False
     n_layer: int = 4
     n_head: int = 4
     n_embd: int = 656

@@ -113,7 +113,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         self.transformer = CausalTransformer(
             config.context_length, config.n_layer, config.n_head, config.n_embd, config.dropout
         )
-        self.head = mlp(config.n_embd, config.head_hidden_dims)
+        head_input_dim = config.n_embd + (conditioning_dim + oracle_dim if config.conditioning_to_head else 0)
+        self.head = mlp(head_input_dim, config.head_hidden_dims)
         self.action_head = GaussianMixtureHead(
             config.head_hidden_dims[-1],
             action_dim,
@@ -371,6 +372,13 @@ class MimicPlayPolicy(PreTrainedPolicy):
             observation = observation * observation_kept.to(observation.dtype)
         return self.token(torch.cat([observation, conditioning], dim=-1))
 
+    def _action_mixture(self, hidden: Tensor, conditioning: Tensor) -> MixtureParams:
+        """The action mixture from the transformer's output and, with `conditioning_to_head`, the
+        same positions' conditioning c_t beside it."""
+        if self.config.conditioning_to_head:
+            hidden = torch.cat([hidden, conditioning.to(hidden.dtype)], dim=-1)
+        return self.action_head(self.head(hidden))
+
     def _observation_kept(self, windows: int, device: torch.device) -> Tensor | None:
         """Per training window, 0 with probability `observation_dropout` (the window sees only its
         conditioning), else 1; None when the option is off or the policy is not training."""
@@ -462,7 +470,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
         wrist_features, wrist_encoded = self._wrist_window_features(wrist, window, frames)
         kept = self._observation_kept(b, wrist_features.device)
         state = batch[cfg.state_key]
-        hidden = self.transformer(self._tokens(wrist_features, state, conditioning_for(None), kept))
+        conditioning = conditioning_for(None)
+        hidden = self.transformer(self._tokens(wrist_features, state, conditioning, kept))
         info = {"planner_frames_encoded": float(encoded)}
         if kept is not None:
             info["observation_dropped"] = float(b - kept.sum().item())
@@ -474,8 +483,8 @@ class MimicPlayPolicy(PreTrainedPolicy):
             with torch.no_grad():  # a frozen planner's plan needs none; keeps plan statistics to the true pairs
                 other_conditioning = conditioning_for(partner)
             other_hidden = self.transformer(self._tokens(wrist_features, state, other_conditioning, kept))
-            other = (self.action_head(self.head(other_hidden)), paired.to(hidden.device))
-        return self.action_head(self.head(hidden)), other, info
+            other = (self._action_mixture(other_hidden, other_conditioning), paired.to(hidden.device))
+        return self._action_mixture(hidden, conditioning), other, info
 
     def _with_window_axis(self, batch: dict[str, Any]) -> dict[str, Any]:
         """The batch with its window images as (B, T, C, H, W). LeRobot's dataset drops the time axis
@@ -831,10 +840,12 @@ class MimicPlayPolicy(PreTrainedPolicy):
             tokens = steps[0]
         else:
             wrist_h, state_h, current_h, effector_h = steps
-            conditioning = self._conditioning(current_h, goal[:, None].expand_as(current_h), effector_h)
-            tokens = self._tokens(wrist_h, state_h, self._with_oracle_task(conditioning, goal_tasks))
+            history = self._conditioning(current_h, goal[:, None].expand_as(current_h), effector_h)
+            history = self._with_oracle_task(history, goal_tasks)
+            tokens = self._tokens(wrist_h, state_h, history)
+            conditioning = history[:, -1]
         hidden = stand_ins["transformer"](tokens, last_only=True)[:, -1]
-        params = self.action_head(self.head(hidden))
+        params = self._action_mixture(hidden, conditioning)
         if cfg.action_selection == "sample":
             return mixture_sample(params)
         if cfg.action_selection == "sampled_mode":
