@@ -153,19 +153,35 @@ def goal_use(policy, pre, dataset_root: Path, windows: int, batch_size: int, see
         transitions = subgoal_transitions(completed, bounds, episode_subgoal_counts(dataset_root))
     chosen = window_starts(bounds, windows, first_frames, transitions, after_subgoal)
     nll = {"own goal": [], "other task's goal": []}
+    window_tasks: list[str] = []
     for batch, own_goals, other_goals in goal_pairs(policy, pre, dataset, bounds, task, chosen, batch_size, seed):
+        window_tasks += [task[int(e)] for e in batch["episode_index"].reshape(-1)]
         for name, goals in (("own goal", own_goals), ("other task's goal", other_goals)):
             with torch.no_grad():
                 per_window, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
             nll[name] += per_window.tolist()
     own, other = np.asarray(nll["own goal"]), np.asarray(nll["other task's goal"])
     return {
-        "dataset": str(dataset_root), "windows": len(own), "episodes": len(bounds), "first_frames": first_frames,
+        **gap_summary(own, other),
+        "dataset": str(dataset_root), "episodes": len(bounds), "first_frames": first_frames,
         "after_subgoal": after_subgoal, "transitions": None if transitions is None else len(transitions),
-        "nll_own_goal": float(own.mean()), "nll_other_task_goal": float(other.mean()),
-        "nll_gap": float(other.mean() - own.mean()),
-        "windows_worse_with_other_goal": float((other > own).mean()),
+        "by_task": {name: {**summary, "trained": name in policy.config.demo_lengths}
+                    for name, summary in by_task(own, other, np.asarray(window_tasks)).items()},
     }
+
+
+def gap_summary(own: np.ndarray, other: np.ndarray) -> dict:
+    """Mean per-window NLL with the own and the swapped goal, their gap, and how often the swap is worse."""
+    return {
+        "windows": len(own), "nll_own_goal": float(own.mean()), "nll_other_task_goal": float(other.mean()),
+        "nll_gap": float(other.mean() - own.mean()), "windows_worse_with_other_goal": float((other > own).mean()),
+    }
+
+
+def by_task(own: np.ndarray, other: np.ndarray, window_tasks: np.ndarray) -> dict[str, dict]:
+    """`gap_summary` per task of the windows' own episodes: a held-out prompt set holds tasks the
+    controller never trained on, whose gap says something else than a trained task's."""
+    return {name: gap_summary(own[window_tasks == name], other[window_tasks == name]) for name in sorted(set(window_tasks))}
 
 
 def main() -> None:
@@ -192,6 +208,9 @@ def main() -> None:
         print(f"{root}: action NLL {r['nll_own_goal']:.2f} with the own goal, {r['nll_other_task_goal']:.2f} with "
               f"another task's (gap {r['nll_gap']:+.2f}; {100 * r['windows_worse_with_other_goal']:.0f}% of "
               f"{r['windows']} windows worse)")
+        for name, t in r["by_task"].items():
+            print(f"    {name} ({'trained' if t['trained'] else 'not trained'}): {t['nll_own_goal']:.2f} / "
+                  f"{t['nll_other_task_goal']:.2f} (gap {t['nll_gap']:+.2f}; {t['windows']} windows)")
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
 

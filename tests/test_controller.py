@@ -652,6 +652,17 @@ def test_goal_use_diagnostic_swaps_goals_across_tasks(robot_demos_root, planner_
     assert result["windows"] == 12 and result["episodes"] >= 2
     assert np.isfinite([result["nll_own_goal"], result["nll_other_task_goal"]]).all()
     assert result["nll_gap"] == pytest.approx(result["nll_other_task_goal"] - result["nll_own_goal"])
+    per_task = result["by_task"]
+    assert len(per_task) >= 2 and sum(t["windows"] for t in per_task.values()) == 12
+    assert all(t["trained"] for t in per_task.values())  # the controller trained on these very demos
+    weighted = sum(t["windows"] * t["nll_gap"] for t in per_task.values()) / 12
+    assert weighted == pytest.approx(result["nll_gap"])  # the tasks' windows make up the whole
+    assert script.by_task(np.array([1.0, 2.0, 3.0]), np.array([2.0, 2.0, 5.0]), np.array(["b", "a", "b"])) == {
+        "a": {"windows": 1, "nll_own_goal": 2.0, "nll_other_task_goal": 2.0, "nll_gap": 0.0,
+              "windows_worse_with_other_goal": 0.0},
+        "b": {"windows": 2, "nll_own_goal": 2.0, "nll_other_task_goal": 3.5, "nll_gap": 1.5,
+              "windows_worse_with_other_goal": 1.0},
+    }
     with pytest.raises(ValueError, match="no 'subgoals_completed' feature"):  # these tiny demos record none
         script.goal_use(loaded, loaded_pre, robot_demos_root, windows=12, batch_size=4, seed=0, after_subgoal=10)
 
