@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The P_kl1 check of docs/study_journal.md (38th/39th sessions): remakes the version-1 data (needs a
 # clone at /work/gen_v1 with benchmarks/generator_v1.patch applied) and the human play, trains P_kl1 and
-# its controller, measures the goal gap. Resumable: each finished part leaves a DONE/STUDY_DONE file.
+# its controller, measures the goal gap (held-out prompts and training demos; held-out demos, fortieth session). Resumable: each finished part leaves a DONE/STUDY_DONE file.
 set -uo pipefail
 cd /work/main
 BIN=/work/main/.venv/bin
@@ -14,6 +14,9 @@ if [ ! -f /work/data_v1/robot_demos/STUDY_DONE ]; then
 fi
 if [ ! -f /work/data_v1/prompts/STUDY_DONE ]; then
   echo "$(T) v1 robot prompts"; PYTHONPATH=/work/gen_v1 $BIN/mimicplay-generate prompts --root /work/data_v1/prompts --sources robot --seed 50000 --image-size 84 && touch /work/data_v1/prompts/STUDY_DONE || exit 1
+fi
+if [ ! -f /work/data_v1/heldout_demos/STUDY_DONE ]; then  # held-out demos of the trained tasks (fortieth session)
+  echo "$(T) v1 held-out demos"; PYTHONPATH=/work/gen_v1 $BIN/mimicplay-generate robot-demos --root /work/data_v1/heldout_demos --tasks task_1,task_2,task_3 --episodes-per-task 5 --seed 70000 --image-size 84 --shard-cache /work/data_v1/heldout_shards --workers 2 && touch /work/data_v1/heldout_demos/STUDY_DONE || exit 1
 fi
 # Train into DIR unless DIR/DONE exists: resume from its last checkpoint, else start fresh with the arguments.
 train() {
@@ -37,5 +40,6 @@ for s in 003000 001000 002000; do
   [ -f $out ] && continue
   echo "$(T) goal use $s"
   $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/prompts/robot --dataset /work/data_v1/robot_demos --first-frames 40 --windows 120 --json $out
+  $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/heldout_demos --first-frames 40 --windows 240 --json ${out%.json}_heldout_demos.json
 done
 echo "$(T) chain done"
