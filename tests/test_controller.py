@@ -508,7 +508,7 @@ def test_conditioning_to_head_gives_the_head_each_positions_plan(robot_demos_roo
     starts, _ = frames.episode_bounds(torch.arange(3))
     goals = starts[torch.tensor([2, 0, 1, 2])]
     with torch.no_grad():
-        own, _ = policy({**batch, GOAL_INDEX: goals}, reduction="none")
+        policy({**batch, GOAL_INDEX: goals}, reduction="none")  # fills the two hooks
     assert torch.equal(head_inputs[-1][..., -plan_dim:], token_inputs[-1][..., -plan_dim:])  # c_t, position by position
     with torch.no_grad():
         policy.transformer.register_forward_hook(lambda module, args, out: torch.zeros_like(out))
