@@ -37,9 +37,9 @@ C=/work/check_kl1/controller
 train $C "controller on P_kl1" --config_path=configs/policy/controller_cpu_v2.json --dataset.repo_id=local/robot_demos --dataset.root=/work/data_v1/robot_demos --policy.planner_path=$P/checkpoints/003000/pretrained_model --policy.prompt_dataset_root=/work/data_v1/prompts/robot --job_name=controller_kl1
 for s in 003000 001000 002000; do
   out=/work/logs/goal_use_check_kl1_step$s.json
-  [ -f $out ] && continue
   echo "$(T) goal use $s"
-  $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/prompts/robot --dataset /work/data_v1/robot_demos --first-frames 40 --windows 120 --json $out
-  $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/heldout_demos --first-frames 40 --windows 240 --json ${out%.json}_heldout_demos.json
+  [ -f $out ] || $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/prompts/robot --dataset /work/data_v1/robot_demos --first-frames 40 --windows 120 --json $out
+  held=${out%.json}_heldout_demos.json  # measured on its own, so a chain stopped between the two still makes it
+  [ -f $held ] || $BIN/python benchmarks/controller_goal_use.py --policy $C/checkpoints/$s/pretrained_model --dataset /work/data_v1/heldout_demos --first-frames 40 --windows 240 --json $held
 done
 echo "$(T) chain done"

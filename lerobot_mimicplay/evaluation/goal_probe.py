@@ -70,13 +70,14 @@ def task_spread(features: np.ndarray, labels: list[str]) -> dict[str, Any]:
     between = float(np.sqrt(np.mean([np.sum((means[a] - means[b]) ** 2) for a, b in pairs]))) if pairs else 0.0
     distance = np.array([np.linalg.norm(row - means[label]) for row, label in zip(features, labels)])
     within = float(np.sqrt(np.mean(distance**2)))
+    task_distances = {t: distance[rows_of[t]] for t in tasks}
     return {
         "rms_norm": float(np.sqrt(np.mean(np.sum(features**2, axis=1)))),
         "between_task_means": between,
         "within_task": within,
         "between_over_within": between / within if within > 0 else None,  # None: every task is one point
         # The RMS hides the shape: a few far rows, or a task split into groups (median near max).
-        "within_by_task": {t: {"median": float(np.median(d)), "max": float(d.max())} for t, d in ((t, distance[rows_of[t]]) for t in tasks)},
+        "within_by_task": {t: {"median": float(np.median(d)), "max": float(d.max())} for t, d in task_distances.items()},
     }
 
 
