@@ -821,6 +821,48 @@ def test_frozen_wrist_encoder_settings_are_checked():
         MimicPlayConfig(wrist_encoder_train_steps=100, wrist_random_shift_px=2)
 
 
+def test_a_subset_of_episodes_trains_on_the_same_windows_as_the_whole_dataset(robot_demos_root, planner_checkpoint):
+    """`--dataset.episodes=[...]` (e.g. one task's demos): LeRobot's subset dataset keeps each frame's
+    absolute index, which the controller's own frame source (the whole dataset) looks its goal
+    frames and planner views up by. The same frames drawn from the subset or from the whole dataset
+    give the same loss, and the subset's frames keep their episode and absolute index."""
+    from lerobot.datasets import LeRobotDataset
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.policies.factory import make_pre_post_processors
+
+    policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0)
+    repo_id = f"local/{robot_demos_root.name}"
+    delta = resolve_delta_timestamps(policy.config, LeRobotDataset(repo_id, root=robot_demos_root).meta)
+    whole = LeRobotDataset(repo_id, root=robot_demos_root, return_uint8=True, delta_timestamps=delta)
+    last = whole.meta.total_episodes - 1
+    subset = LeRobotDataset(repo_id, root=robot_demos_root, episodes=[last], return_uint8=True, delta_timestamps=delta)
+    first = int(whole.meta.episodes["dataset_from_index"][last])
+    assert len(subset) == int(whole.meta.episodes["dataset_to_index"][last]) - first
+    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=whole.meta.stats)
+
+    def batch_of(dataset, rows):
+        batch = torch.utils.data.default_collate([dataset[row] for row in rows])
+        for key in dataset.meta.camera_keys:
+            batch[key] = batch[key].float() / 255.0
+        return preprocessor(batch)
+
+    def loss_of(batch):
+        torch.manual_seed(3)  # the same sampled goal horizons in both calls
+        with torch.no_grad():
+            return policy(batch)[0]
+
+    rows = [0, 2, len(subset) - 1]
+    from_subset = batch_of(subset, rows)
+    from_whole = batch_of(whole, [first + row for row in rows])
+    assert from_subset["index"].tolist() == [first + row for row in rows]
+    assert (from_subset["episode_index"] == last).all()
+    policy.eval()
+    assert torch.equal(loss_of(from_subset), loss_of(from_whole))
+    # a window from another episode gives another loss: the comparison can fail
+    other = batch_of(whole, [0, 2, 3])
+    assert not torch.equal(loss_of(from_subset), loss_of(other))
+
+
 def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_root, tmp_path):
     """context_length 1 (no history: the copycat check, docs/benchmark.md) through every path, on
     video data: LeRobot drops the time axis of video frames queried at one timestamp."""
