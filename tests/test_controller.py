@@ -857,10 +857,10 @@ def test_a_subset_of_episodes_trains_on_the_same_windows_as_the_whole_dataset(ro
     assert from_subset["index"].tolist() == [first + row for row in rows]
     assert (from_subset["episode_index"] == last).all()
     policy.eval()
-    assert torch.equal(loss_of(from_subset), loss_of(from_whole))
+    subset_loss = loss_of(from_subset)
+    assert torch.equal(subset_loss, loss_of(from_whole))
     # a window from another episode gives another loss: the comparison can fail
-    other = batch_of(whole, [0, 2, 3])
-    assert not torch.equal(loss_of(from_subset), loss_of(other))
+    assert not torch.equal(subset_loss, loss_of(batch_of(whole, [0, 2, 3])))
 
 
 def test_a_one_step_context_trains_freezes_and_acts(planner_checkpoint, prompts_root, tmp_path):
