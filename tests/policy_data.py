@@ -269,7 +269,6 @@ def training_batch(policy, dataset_root: Path, batch_size: int = 4, seed: int = 
     import torch
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.policies.factory import make_pre_post_processors
 
     meta_ds = LeRobotDataset(f"local/{dataset_root.name}", root=dataset_root)
     delta = resolve_delta_timestamps(policy.config, meta_ds.meta)
@@ -279,7 +278,15 @@ def training_batch(policy, dataset_root: Path, batch_size: int = 4, seed: int = 
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=batch_size, shuffle=True, generator=torch.Generator().manual_seed(seed)
     )
-    batch = next(iter(loader))
+    return preprocessed(policy, dataset, next(iter(loader)))
+
+
+def preprocessed(policy, dataset, batch: dict) -> dict:
+    """A collated batch of `dataset` as lerobot-train hands it to the policy: uint8 camera frames to
+    float in [0, 1], then the policy's own pre-processor."""
+    import torch
+    from lerobot.policies.factory import make_pre_post_processors
+
     for key in dataset.meta.camera_keys:
         if batch[key].dtype == torch.uint8:
             batch[key] = batch[key].float() / 255.0

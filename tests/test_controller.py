@@ -15,6 +15,7 @@ from policy_data import (  # noqa: F401  (fixtures)
     load_benchmark,
     observation_from_window,
     planner_checkpoint,
+    preprocessed,
     prompts_root,
     robot_demos_root,
     saved_controller_checkpoint,
@@ -828,7 +829,6 @@ def test_a_subset_of_episodes_trains_on_the_same_windows_as_the_whole_dataset(ro
     give the same loss, and the subset's frames keep their episode and absolute index."""
     from lerobot.datasets import LeRobotDataset
     from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.policies.factory import make_pre_post_processors
 
     policy = tiny_controller_policy(robot_demos_root, planner_path=str(planner_checkpoint), dropout=0.0)
     repo_id = f"local/{robot_demos_root.name}"
@@ -838,13 +838,9 @@ def test_a_subset_of_episodes_trains_on_the_same_windows_as_the_whole_dataset(ro
     subset = LeRobotDataset(repo_id, root=robot_demos_root, episodes=[last], return_uint8=True, delta_timestamps=delta)
     first = int(whole.meta.episodes["dataset_from_index"][last])
     assert len(subset) == int(whole.meta.episodes["dataset_to_index"][last]) - first
-    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=whole.meta.stats)
 
     def batch_of(dataset, rows):
-        batch = torch.utils.data.default_collate([dataset[row] for row in rows])
-        for key in dataset.meta.camera_keys:
-            batch[key] = batch[key].float() / 255.0
-        return preprocessor(batch)
+        return preprocessed(policy, whole, torch.utils.data.default_collate([dataset[row] for row in rows]))
 
     def loss_of(batch):
         torch.manual_seed(3)  # the same sampled goal horizons in both calls
